@@ -1,0 +1,194 @@
+"""An independent check of the impact map (4) with Drake's contact machinery.
+
+A discrete MultibodyPlant (SAP solver) holds drake_ref/biped.sdf, the stance ankle still
+pinned by its revolute joint, plus an ``anchor`` body that carries the tread point.  The
+anchor hangs from the world on two prismatic joints (x, then z), both LOCKED, so the anchor
+is fixed in the world but can be placed anywhere between steps (a ball constraint against
+the world body itself segfaults in Drake 1.58, PAPER-NOTES).  A ball constraint between the
+swing ankle (the point (0, 0, -0.54) of swing_shank) and the anchor's origin is added before
+Finalize and kept inactive.
+
+The run starts from a pre-impact state with the swing ankle at or above the tread height and
+moving down.  The discrete plant steps freely (gravity, constant joint torques) until the
+swing ankle would cross the tread height within the next step; at that step the anchor is
+placed at the swing ankle's current position and the constraint is switched on
+(SetConstraintActiveStatus).  The state at that moment is the pre-impact state; the
+velocities after that one constrained step are the post-impact velocities.  Because SAP's
+ball constraint is near-rigid and works on velocities, a single step of size h reproduces
+the plastic impact up to O(h) (gravity, Coriolis and torque act over the step, and the
+configuration moves by h theta_dot).  The plant then keeps stepping with the constraint on
+for a few steps, to show that the ankle stays put (no bounce).
+
+`impact_convergence` compares these post-impact velocities with the analytic map (4),
+evaluated by `DrakeBiped.impact_map` (the continuous plant's D and J) at the same pre-impact
+state, for several time steps.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+from pydrake.math import RigidTransform
+from pydrake.multibody.plant import (AddMultibodyPlant, MultibodyPlantConfig)
+from pydrake.multibody.tree import PrismaticJoint, SpatialInertia, UnitInertia
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+
+from drake_ref import coordinates
+from drake_ref.reference import SWING_ANKLE_IN_SHANK, DrakeBiped, check_coordinate_order, load_biped
+
+_XZ = [0, 2]
+
+
+@dataclass(frozen=True)
+class ContactImpactResult:
+    """One contact-impact run (angles absolute, SI units).
+
+    time_step: the plant's step h (s); touchdown_time: time of the constrained step's start (s);
+    theta_minus, theta_dot_minus: state at which the constraint was switched on;
+    theta_dot_plus: velocities after the first constrained step;
+    ankle_speed_after: largest swing-ankle speed (m/s) over the settle steps that followed;
+    ankle_drift_after: largest distance (m) of the swing ankle from the anchor over them.
+    """
+
+    time_step: float
+    touchdown_time: float
+    theta_minus: np.ndarray
+    theta_dot_minus: np.ndarray
+    theta_dot_plus: np.ndarray
+    ankle_speed_after: float
+    ankle_drift_after: float
+
+
+class _ContactImpactPlant:
+    """The discrete plant with the anchor and the (inactive) ball constraint."""
+
+    def __init__(self, time_step: float, gravity_mps2: float):
+        builder = DiagramBuilder()
+        config = MultibodyPlantConfig(time_step=time_step, discrete_contact_approximation="sap")
+        plant, _ = AddMultibodyPlant(config, builder)
+        model_instance = load_biped(plant)
+        plant.mutable_gravity_field().set_gravity_vector([0.0, 0.0, -gravity_mps2])
+        # Anchor: world -(x slider)-> carriage -(z slider)-> anchor, both sliders locked.
+        inertia = SpatialInertia.MakeFromCentralInertia(1.0, np.zeros(3), UnitInertia.SolidSphere(0.01) * 1.0)
+        carriage = plant.AddRigidBody("anchor_carriage", model_instance, inertia)
+        anchor = plant.AddRigidBody("anchor", model_instance, inertia)
+        self.slider_x = plant.AddJoint(PrismaticJoint(
+            "anchor_x", plant.world_frame(), carriage.body_frame(), [1.0, 0.0, 0.0]))
+        self.slider_z = plant.AddJoint(PrismaticJoint(
+            "anchor_z", carriage.body_frame(), anchor.body_frame(), [0.0, 0.0, 1.0]))
+        swing_shank = plant.GetBodyByName("swing_shank")
+        self.constraint = plant.AddBallConstraint(swing_shank, SWING_ANKLE_IN_SHANK, anchor, np.zeros(3))
+        plant.Finalize()
+        check_coordinate_order(plant)  # the biped's joints come first: q[0:5], v[0:5]
+        self.diagram = builder.Build()
+        self.plant = plant
+        self.swing_shank_frame = swing_shank.body_frame()
+        self.anchor_frame = anchor.body_frame()
+
+    def swing_ankle(self, context) -> tuple[np.ndarray, np.ndarray]:
+        """Swing ankle position and velocity (x, z) in the world."""
+        plant = self.plant
+        position = plant.CalcPointsPositions(context, self.swing_shank_frame, SWING_ANKLE_IN_SHANK,
+                                             plant.world_frame())[:, 0]
+        from pydrake.multibody.tree import JacobianWrtVariable
+        jacobian = plant.CalcJacobianTranslationalVelocity(
+            context, JacobianWrtVariable.kV, self.swing_shank_frame, SWING_ANKLE_IN_SHANK,
+            plant.world_frame(), plant.world_frame())
+        velocity = jacobian @ plant.GetVelocities(context)
+        return position[_XZ], velocity[_XZ]
+
+
+def simulate_contact_impact(theta0, theta_dot0, time_step: float, tread_height: float | None = None,
+                            u=None, max_approach_time: float = 0.05, settle_steps: int = 20,
+                            gravity_mps2: float = 9.81) -> ContactImpactResult:
+    """Run the swing ankle onto a tread in the discrete SAP plant and return the impact.
+
+    theta0, theta_dot0: initial state (absolute angles), the swing ankle at or above
+    ``tread_height`` (z relative to the stance ankle, m; default: its initial height, i.e.
+    touchdown at the first step) and moving down.  ``u``: constant joint torques (N m,
+    default zero).  Raises RuntimeError if no touchdown happens within max_approach_time.
+    """
+    system = _ContactImpactPlant(time_step, gravity_mps2)
+    plant = system.plant
+    simulator = Simulator(system.diagram)
+    root = simulator.get_mutable_context()
+    context = plant.GetMyMutableContextFromRoot(root)
+    q = plant.GetPositions(context)
+    v = plant.GetVelocities(context)
+    q[:5] = coordinates.q_from_theta(theta0)
+    v[:5] = coordinates.q_from_theta(theta_dot0)
+    plant.SetPositions(context, q)
+    plant.SetVelocities(context, v)
+    plant.get_actuation_input_port().FixValue(context, np.zeros(5) if u is None else np.asarray(u, float))
+    system.slider_x.Lock(context)
+    system.slider_z.Lock(context)
+    plant.SetConstraintActiveStatus(context, system.constraint, False)
+    ankle, _ = system.swing_ankle(context)
+    tread = ankle[1] if tread_height is None else float(tread_height)
+    simulator.Initialize()
+
+    max_steps = int(np.ceil(max_approach_time / time_step))
+    for step in range(max_steps + 1):
+        ankle, ankle_velocity = system.swing_ankle(context)
+        if ankle[1] + time_step * ankle_velocity[1] <= tread + 1e-12:
+            break
+        simulator.AdvanceTo((step + 1) * time_step)
+    else:
+        raise RuntimeError(f"no touchdown within {max_approach_time} s")
+
+    # Touchdown: anchor at the ankle's current position, constraint on, one step.
+    system.slider_x.set_translation(context, float(ankle[0]))
+    system.slider_z.set_translation(context, float(ankle[1]))
+    plant.SetConstraintActiveStatus(context, system.constraint, True)
+    theta_minus = coordinates.theta_from_q(plant.GetPositions(context)[:5])
+    theta_dot_minus = coordinates.theta_from_q(plant.GetVelocities(context)[:5])
+    touchdown_time = step * time_step
+    simulator.AdvanceTo((step + 1) * time_step)
+    theta_dot_plus = coordinates.theta_from_q(plant.GetVelocities(context)[:5])
+
+    speed, drift = 0.0, 0.0
+    for k in range(settle_steps):
+        simulator.AdvanceTo((step + 2 + k) * time_step)
+        position, velocity = system.swing_ankle(context)
+        speed = max(speed, float(np.linalg.norm(velocity)))
+        drift = max(drift, float(np.linalg.norm(position - ankle)))
+    return ContactImpactResult(time_step=time_step, touchdown_time=touchdown_time,
+                               theta_minus=theta_minus, theta_dot_minus=theta_dot_minus,
+                               theta_dot_plus=theta_dot_plus, ankle_speed_after=speed,
+                               ankle_drift_after=drift)
+
+
+@dataclass(frozen=True)
+class ImpactComparison:
+    """Contact impact vs the analytic map (4) at the same pre-impact state.
+
+    relative_error = |theta_dot_plus_contact - theta_dot_plus_analytic| /
+    |theta_dot_plus_analytic| (2-norms); wall_time_s: the run's wall-clock time.
+    """
+
+    result: ContactImpactResult
+    theta_dot_plus_analytic: np.ndarray
+    relative_error: float
+    wall_time_s: float
+
+
+def impact_convergence(theta0, theta_dot0, time_steps: Sequence[float] = (1e-3, 3e-4, 1e-4),
+                       tread_height: float | None = None, reference: DrakeBiped | None = None,
+                       **kwargs) -> list[ImpactComparison]:
+    """`simulate_contact_impact` at each time step, compared with `DrakeBiped.impact_map`."""
+    import time
+
+    reference = reference or DrakeBiped(gravity_mps2=kwargs.get("gravity_mps2", 9.81))
+    comparisons = []
+    for time_step in time_steps:
+        start = time.perf_counter()
+        result = simulate_contact_impact(theta0, theta_dot0, time_step, tread_height, **kwargs)
+        wall_time = time.perf_counter() - start
+        analytic, _ = reference.impact_map(result.theta_minus, result.theta_dot_minus)
+        error = float(np.linalg.norm(result.theta_dot_plus - analytic) / np.linalg.norm(analytic))
+        comparisons.append(ImpactComparison(result=result, theta_dot_plus_analytic=analytic,
+                                            relative_error=error, wall_time_s=wall_time))
+    return comparisons
