@@ -26,13 +26,13 @@ state, for several time steps.
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np
-from pydrake.math import RigidTransform
-from pydrake.multibody.plant import (AddMultibodyPlant, MultibodyPlantConfig)
-from pydrake.multibody.tree import PrismaticJoint, SpatialInertia, UnitInertia
+from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlantConfig
+from pydrake.multibody.tree import JacobianWrtVariable, PrismaticJoint, SpatialInertia, UnitInertia
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 
@@ -40,6 +40,15 @@ from drake_ref import coordinates
 from drake_ref.reference import SWING_ANKLE_IN_SHANK, DrakeBiped, check_coordinate_order, load_biped
 
 _XZ = [0, 2]
+
+#: The default study: the paper's ascending pre-impact fixed point (57)-(58), put in the
+#: project's convention (swing-leg signs flipped, docs/conventions.md).  Its swing ankle is
+#: 0.355 m ahead and 0.205 m above the stance ankle, moving down at 0.14 m/s.
+PAPER_PRE_IMPACT_THETA = np.array([0.4900, -0.2740, 0.0290, -1.0470, 0.3731])
+PAPER_PRE_IMPACT_THETA_DOT = np.array([-0.0138, 0.8431, 0.1523, 0.6550, 0.1283])
+#: The tread is this far below the initial swing ankle: about 10 ms of approach.
+DEFAULT_APPROACH_GAP_M = 0.002
+DEFAULT_TIME_STEPS = (1e-3, 3e-4, 1e-4)
 
 
 @dataclass(frozen=True)
@@ -72,7 +81,7 @@ class _ContactImpactPlant:
         model_instance = load_biped(plant)
         plant.mutable_gravity_field().set_gravity_vector([0.0, 0.0, -gravity_mps2])
         # Anchor: world -(x slider)-> carriage -(z slider)-> anchor, both sliders locked.
-        inertia = SpatialInertia.MakeFromCentralInertia(1.0, np.zeros(3), UnitInertia.SolidSphere(0.01) * 1.0)
+        inertia = SpatialInertia.MakeFromCentralInertia(1.0, np.zeros(3), UnitInertia.SolidSphere(0.01))
         carriage = plant.AddRigidBody("anchor_carriage", model_instance, inertia)
         anchor = plant.AddRigidBody("anchor", model_instance, inertia)
         self.slider_x = plant.AddJoint(PrismaticJoint(
@@ -93,7 +102,6 @@ class _ContactImpactPlant:
         plant = self.plant
         position = plant.CalcPointsPositions(context, self.swing_shank_frame, SWING_ANKLE_IN_SHANK,
                                              plant.world_frame())[:, 0]
-        from pydrake.multibody.tree import JacobianWrtVariable
         jacobian = plant.CalcJacobianTranslationalVelocity(
             context, JacobianWrtVariable.kV, self.swing_shank_frame, SWING_ANKLE_IN_SHANK,
             plant.world_frame(), plant.world_frame())
@@ -166,21 +174,27 @@ class ImpactComparison:
     """Contact impact vs the analytic map (4) at the same pre-impact state.
 
     relative_error = |theta_dot_plus_contact - theta_dot_plus_analytic| /
-    |theta_dot_plus_analytic| (2-norms); wall_time_s: the run's wall-clock time.
+    |theta_dot_plus_analytic| (2-norms).  relative_error_step_corrected: the same against
+    theta_dot_plus_analytic + h theta_ddot_dsp (the double-support acceleration right after
+    the impact, acting over the one step): what is left is the constraint's own error, not the
+    O(h) motion within the step.  wall_time_s: the run's wall-clock time.
     """
 
     result: ContactImpactResult
     theta_dot_plus_analytic: np.ndarray
     relative_error: float
+    relative_error_step_corrected: float
     wall_time_s: float
 
 
 def impact_convergence(theta0, theta_dot0, time_steps: Sequence[float] = (1e-3, 3e-4, 1e-4),
                        tread_height: float | None = None, reference: DrakeBiped | None = None,
                        **kwargs) -> list[ImpactComparison]:
-    """`simulate_contact_impact` at each time step, compared with `DrakeBiped.impact_map`."""
-    import time
+    """`simulate_contact_impact` at each time step, compared with `DrakeBiped.impact_map`.
 
+    ``kwargs`` go to `simulate_contact_impact` (u, max_approach_time, settle_steps,
+    gravity_mps2); ``reference`` defaults to a new DrakeBiped with the same gravity.
+    """
     reference = reference or DrakeBiped(gravity_mps2=kwargs.get("gravity_mps2", 9.81))
     comparisons = []
     for time_step in time_steps:
@@ -188,7 +202,45 @@ def impact_convergence(theta0, theta_dot0, time_steps: Sequence[float] = (1e-3, 
         result = simulate_contact_impact(theta0, theta_dot0, time_step, tread_height, **kwargs)
         wall_time = time.perf_counter() - start
         analytic, _ = reference.impact_map(result.theta_minus, result.theta_dot_minus)
-        error = float(np.linalg.norm(result.theta_dot_plus - analytic) / np.linalg.norm(analytic))
-        comparisons.append(ImpactComparison(result=result, theta_dot_plus_analytic=analytic,
-                                            relative_error=error, wall_time_s=wall_time))
+        scale = np.linalg.norm(analytic)
+        u = np.zeros(5) if kwargs.get("u") is None else np.asarray(kwargs["u"], float)
+        acceleration, _ = reference.dsp_dynamics(result.theta_minus, analytic, u)
+        corrected = analytic + time_step * acceleration
+        comparisons.append(ImpactComparison(
+            result=result, theta_dot_plus_analytic=analytic,
+            relative_error=float(np.linalg.norm(result.theta_dot_plus - analytic) / scale),
+            relative_error_step_corrected=float(np.linalg.norm(result.theta_dot_plus - corrected) / scale),
+            wall_time_s=wall_time))
     return comparisons
+
+
+def contact_impact_convergence(time_steps: Sequence[float] = DEFAULT_TIME_STEPS,
+                               theta_minus=None, theta_dot_minus=None,
+                               approach_gap_m: float = DEFAULT_APPROACH_GAP_M) -> dict:
+    """The default convergence study as plain data (JSON-ready), for `biped-cosim validate`.
+
+    Starts from the paper's pre-impact fixed point (or the given state), the tread
+    ``approach_gap_m`` below the swing ankle.  Returns {"initial_theta", "initial_theta_dot",
+    "tread_height_m", "cases": [{"time_step_s", "relative_error", "relative_error_step_corrected", "touchdown_time_s",
+    "ankle_speed_after_mps", "ankle_drift_after_m", "wall_time_s", "theta_dot_plus_contact",
+    "theta_dot_plus_analytic"}, ...]} with one case per time step, coarsest first.
+    """
+    theta = PAPER_PRE_IMPACT_THETA if theta_minus is None else np.asarray(theta_minus, float)
+    theta_dot = PAPER_PRE_IMPACT_THETA_DOT if theta_dot_minus is None else np.asarray(theta_dot_minus, float)
+    reference = DrakeBiped()
+    tread = float(reference.points(theta)["ankle_swing"][1] - approach_gap_m)
+    cases = []
+    for c in impact_convergence(theta, theta_dot, time_steps, tread_height=tread, reference=reference):
+        cases.append({
+            "time_step_s": c.result.time_step,
+            "relative_error": c.relative_error,
+            "relative_error_step_corrected": c.relative_error_step_corrected,
+            "touchdown_time_s": c.result.touchdown_time,
+            "ankle_speed_after_mps": c.result.ankle_speed_after,
+            "ankle_drift_after_m": c.result.ankle_drift_after,
+            "wall_time_s": c.wall_time_s,
+            "theta_dot_plus_contact": c.result.theta_dot_plus.tolist(),
+            "theta_dot_plus_analytic": c.theta_dot_plus_analytic.tolist(),
+        })
+    return {"initial_theta": theta.tolist(), "initial_theta_dot": theta_dot.tolist(),
+            "tread_height_m": tread, "cases": cases}

@@ -16,8 +16,6 @@ drake_ref/coordinates.py.  This module never imports the hand-derived model (com
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Callable
-
 import numpy as np
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import MultibodyPlant
@@ -259,14 +257,14 @@ class DrakeBiped:
 
     # ---- simulation --------------------------------------------------------------------
 
-    def simulate_single_support(self, theta0, theta_dot0, torque, duration: float,
-                                sample_period: float = 1e-3, target_accuracy: float = 1e-10):
-        """Drake Simulator run in single support; see drake_ref.simulation.simulate_single_support."""
+    def simulate_single_support(self, theta0, theta_dot0, torque, duration: float, **options):
+        """Drake Simulator run in single support with this biped's gravity.
+
+        ``torque``: a callable ``torque(t, theta, theta_dot) -> u`` or a
+        drake_ref.simulation.TorqueTable; ``options``: sample_period, target_accuracy,
+        max_step_size of drake_ref.simulation.simulate_single_support (a fresh diagram, the
+        shared context is not touched).  Returns a SingleSupportTrajectory.
+        """
         from drake_ref.simulation import simulate_single_support
         return simulate_single_support(theta0, theta_dot0, torque, duration,
-                                       sample_period=sample_period,
-                                       target_accuracy=target_accuracy,
-                                       gravity_mps2=self.gravity_mps2)
-
-
-TorqueFunction = Callable[[float, np.ndarray, np.ndarray], np.ndarray]
+                                       gravity_mps2=self.gravity_mps2, **options)

@@ -2,7 +2,7 @@
 
 The continuous MultibodyPlant of drake_ref/biped.sdf (stance ankle pinned) is integrated by
 Drake's error-controlled Runge-Kutta 5(4) integrator ("runge_kutta5") at a tight target
-accuracy.  The torque is either
+accuracy and a capped step.  The torque is either
 
 - a callable ``torque(t, theta, theta_dot) -> u`` (joint torques, N m, conventions.md), wired
   as a LeafSystem that reads the plant's state and writes its actuation input, or
@@ -82,13 +82,16 @@ def _sample_times(duration: float, sample_period: float, extra: np.ndarray) -> n
 
 def simulate_single_support(theta0, theta_dot0, torque: Union[TorqueFunction, TorqueTable],
                             duration: float, sample_period: float = 1e-3,
-                            target_accuracy: float = 1e-10, gravity_mps2: float = 9.81,
-                            max_step_size: float = 1e-3) -> SingleSupportTrajectory:
+                            target_accuracy: float = 1e-12, gravity_mps2: float = 9.81,
+                            max_step_size: float = 2.5e-4) -> SingleSupportTrajectory:
     """Integrate single support from (theta0, theta_dot0) for ``duration`` seconds.
 
     ``torque`` is a callable ``torque(t, theta, theta_dot) -> u`` or a `TorqueTable`.
-    Integrator: Drake "runge_kutta5" with ``target_accuracy`` (default 1e-10) and a maximum
-    step of ``max_step_size`` s.  Returns a `SingleSupportTrajectory` in theta coordinates.
+    Integrator: Drake "runge_kutta5" with ``target_accuracy`` (default 1e-12) and a maximum
+    step of ``max_step_size`` s (default 2.5e-4).  Drake's error control alone does not meet
+    its target here: at 1e-10 with 10 ms steps allowed, a 0.5 s fall (joint rates up to
+    11 rad/s) was off by 6e-9; the step cap brings the defaults to ~4e-13 of a 1e-13 / 1e-4 s
+    run (docs/drake_reference.md).  Returns a `SingleSupportTrajectory` in theta coordinates.
     """
     builder = DiagramBuilder()
     plant = builder.AddSystem(MultibodyPlant(time_step=0.0))

@@ -256,3 +256,6 @@ def test_contact_impact_converges_to_the_analytic_impact_map(biped):
     for c in comparisons:
         assert c.result.ankle_speed_after < 1e-3  # plastic: the foot stays on the tread
         assert c.result.ankle_drift_after < 1e-6
+    # The O(h) error is the robot's motion during the one constrained step: adding
+    # h * theta_ddot_dsp to the analytic map leaves only the constraint's own small error.
+    assert comparisons[0].relative_error_step_corrected < 0.02 * comparisons[0].relative_error
