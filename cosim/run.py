@@ -1,0 +1,227 @@
+"""Running a system from code: `run_system(config, out_dir, ...) -> RunResult`.
+
+A run validates the config (ConfigError lists every problem; nothing is instantiated then),
+writes DIR/run.json (the resolved system: parameters with their defaults, connections, columns),
+streams DIR/results.csv, and always writes DIR/summary.json at the end: after completing, after a
+stop condition, after an exception inside a component (status "error", with the instance) and
+after Ctrl-C (status "interrupted"; `RunInterrupted`, a KeyboardInterrupt carrying the result, is
+raised again so a script still stops). Components are terminated in `finally`.
+"""
+
+from __future__ import annotations
+
+import platform
+import time
+import traceback
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any, Iterable, Mapping
+
+from cosim.checking import System, load_system
+from cosim.clock import format_seconds, to_seconds
+from cosim.config import Override, SystemConfig
+from cosim.master import ComponentFailure, Master
+from cosim.progress import ProgressBar
+from cosim.results import (RESULTS_FILE, RUN_FILE, SUMMARY_FILE, CsvRecorder, build_summary,
+                           write_json)
+
+ENGINES = ("native", "libcosim")
+
+
+class EngineNotAvailableError(Exception):
+    """The requested engine cannot run yet."""
+
+
+class SimulationError(Exception):
+    """A run ended with status "error" (raised by RunResult.raise_for_status)."""
+
+
+@dataclass
+class RunResult:
+    """What a run did. `summary` is the content of summary.json."""
+
+    status: str                      # "completed", "stopped", "error", "interrupted"
+    stop_reason: str | None
+    out_dir: Path
+    sim_time_s: float
+    wall_time_s: float
+    steps_taken: int
+    summary: dict = field(default_factory=dict)
+    error: dict | None = None
+
+    @property
+    def results_csv(self) -> Path:
+        return self.out_dir / RESULTS_FILE
+
+    @property
+    def summary_json(self) -> Path:
+        return self.out_dir / SUMMARY_FILE
+
+    @property
+    def run_json(self) -> Path:
+        return self.out_dir / RUN_FILE
+
+    def raise_for_status(self) -> "RunResult":
+        """Raise SimulationError when the run ended in an error; return self otherwise."""
+        if self.status == "error":
+            error = self.error or {}
+            raise SimulationError(error.get("message", "the run failed"))
+        return self
+
+
+class RunInterrupted(KeyboardInterrupt):
+    """Ctrl-C during a run; everything computed is on disk and `result` says what."""
+
+    def __init__(self, result: RunResult):
+        super().__init__(f"run interrupted at t = {result.sim_time_s:g} s")
+        self.result = result
+
+
+def run_system(config: "str | Path | Mapping[str, Any] | SystemConfig | System",
+               out_dir: str | Path,
+               overrides: "Iterable[str | Override] | Mapping[str, Any]" = (),
+               stop_time: float | None = None, *,
+               engine: str = "native",
+               progress: bool | None = False,
+               plots: bool = False,
+               observers: Iterable = ()) -> RunResult:
+    """Validate and run a co-simulation system; return what happened.
+
+    config: a TOML path, a dict of the same structure, a parsed SystemConfig or a validated System.
+    overrides: "instance.parameter=value" strings (values as TOML literals), Override objects or a
+        {"instance.parameter": value} mapping.
+    stop_time: replaces the config's stop_time (s).
+    progress: draw the progress bar on stderr (None: only if stderr is a terminal).
+    plots: draw DIR/plots/ after the run (a plotting failure is reported, never raised).
+    observers: objects with `observe(master)`, called at every communication point after the row
+        is written (e.g. to collect values in memory).
+    Raises ConfigError (invalid config: nothing ran), RunInterrupted (Ctrl-C; results are written).
+    """
+    if engine not in ENGINES:
+        raise EngineNotAvailableError(f'unknown engine "{engine}"; choose native or libcosim')
+    if engine == "libcosim":
+        raise EngineNotAvailableError(
+            "--engine libcosim is not yet available (it needs the components built as FMUs); "
+            "use --engine native")
+    if isinstance(config, System):
+        system = config
+        if overrides or stop_time is not None:
+            system = load_system(system.config, overrides, stop_time)
+    else:
+        system = load_system(config, overrides, stop_time)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    started = datetime.now(timezone.utc)
+    write_json(out / RUN_FILE, {**system.describe(), "engine": engine,
+                                "started_at": started.isoformat(timespec="seconds"),
+                                "python": platform.python_version()})
+    result = _execute(system, out, engine, progress, list(observers))
+    if plots and result.status != "interrupted":
+        result.summary["plots"] = _draw_plots(out)
+        write_json(out / SUMMARY_FILE, result.summary)
+    if result.status == "interrupted":
+        raise RunInterrupted(result)
+    return result
+
+
+def _execute(system: System, out: Path, engine: str, progress: bool | None,
+             observers: list) -> RunResult:
+    master = Master(system)
+    recorder = CsvRecorder(out / RESULTS_FILE, system.columns)
+    bar = ProgressBar(to_seconds(system.start_ticks), to_seconds(system.stop_ticks),
+                      system.n_steps, enabled=None if progress is None else bool(progress))
+    status, stop_reason, error = "error", None, None
+    interrupted_in = None
+    wall_start = time.perf_counter()
+
+    def communication_point() -> str | None:
+        recorder.record(master)
+        for observer in observers:
+            observer.observe(master)
+        bar.update(to_seconds(master.tick), master.steps_taken)
+        for condition in system.stop_conditions:
+            if condition.met(master.outputs[condition.instance][condition.port]):
+                return condition.reason
+        return None
+
+    try:
+        recorder.open()
+        master.instantiate()
+        master.initialize()
+        stop_reason = communication_point()
+        while stop_reason is None and master.tick < system.stop_ticks:
+            master.step()
+            stop_reason = communication_point()
+        status = "stopped" if stop_reason is not None else "completed"
+    except ComponentFailure as failure:
+        error = {"type": type(failure.error).__name__, "message": str(failure),
+                 "instance": failure.instance, "phase": failure.phase,
+                 "time_s": to_seconds(master.tick),
+                 "traceback": "".join(traceback.format_exception(failure.error))}
+    except KeyboardInterrupt:
+        status = "interrupted"
+        stop_reason = "interrupted (Ctrl-C)"
+        interrupted_in = ".".join(master.current) if master.current else None
+    except Exception as failure:  # noqa: BLE001 - a master or observer bug: still write it all
+        error = {"type": type(failure).__name__, "message": f"{type(failure).__name__}: {failure}",
+                 "instance": master.current[0] if master.current else None,
+                 "phase": master.current[1] if master.current else None,
+                 "time_s": to_seconds(master.tick),
+                 "traceback": traceback.format_exc()}
+    finally:
+        summaries, summary_errors = master.summaries()
+        terminate_errors = master.terminate()
+        recorder.close()
+        bar.close()
+        wall = time.perf_counter() - wall_start
+        keys: dict[str, Any] = {
+            "status": status, "stop_reason": stop_reason,
+            "sim_time_s": to_seconds(master.tick), "wall_time_s": wall,
+            "steps_taken": master.steps_taken,
+            "start_time_s": to_seconds(system.start_ticks),
+            "stop_time_s": to_seconds(system.stop_ticks),
+            "macro_step_s": to_seconds(system.step_ticks),
+            "algorithm": system.algorithm, "engine": engine, "config_file": system.config.file,
+            "error": error,
+        }
+        if interrupted_in:
+            keys["interrupted_in"] = interrupted_in
+        if system.warnings:
+            keys["warnings"] = [str(w) for w in system.warnings]
+        summary = build_summary(keys, summaries, system.order)
+        if summary_errors:
+            summary["summary_errors"] = summary_errors
+        if terminate_errors:
+            summary["terminate_errors"] = terminate_errors
+        write_json(out / SUMMARY_FILE, summary)
+    return RunResult(status=status, stop_reason=stop_reason, out_dir=out,
+                     sim_time_s=summary["sim_time_s"], wall_time_s=wall,
+                     steps_taken=master.steps_taken, summary=summary, error=error)
+
+
+def _draw_plots(out: Path) -> dict:
+    """Draw DIR/plots/; returns {"files": [...]} or {"error": "..."} (never raises)."""
+    try:
+        from cosim.plots import plot_run
+        files = plot_run(out)
+        return {"files": [str(f.relative_to(out)) for f in files]}
+    except Exception as error:  # noqa: BLE001 - plots must never lose a run
+        return {"error": f"{type(error).__name__}: {error}"}
+
+
+def describe_end(result: RunResult) -> str:
+    """One line saying how a run ended, for the command line."""
+    sim = f"{result.sim_time_s:.3f} s simulated in {result.wall_time_s:.2f} s wall ({result.steps_taken} steps)"
+    if result.status == "completed":
+        return f"completed: {sim}; results in {result.out_dir}"
+    if result.status == "stopped":
+        return f"stopped ({result.stop_reason}) at t = {result.sim_time_s:.3f} s: {sim}; results in {result.out_dir}"
+    if result.status == "interrupted":
+        return f"interrupted at t = {result.sim_time_s:.3f} s: {sim}; results so far in {result.out_dir}"
+    message = (result.error or {}).get("message", "unknown error")
+    return f"error at t = {result.sim_time_s:.3f} s: {message}; results so far in {result.out_dir}"
+
+
+__all__ = ["run_system", "RunResult", "RunInterrupted", "SimulationError", "EngineNotAvailableError",
+           "describe_end", "format_seconds"]

@@ -1,0 +1,167 @@
+"""Where a component instance comes from: a Python class ("module:Class") or an FMU file.
+
+A source answers `ports()` without instantiating anything (the port table is class-level for
+Python components and read from modelDescription.xml for FMUs), so that a whole system can be
+validated before any component exists. `instantiate(name)` makes the component; FMUs are only
+recognised for now: instantiating one raises `EngineNotAvailable`.
+"""
+
+from __future__ import annotations
+
+import importlib
+import inspect
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+from xml.etree import ElementTree
+
+from components.component import Component, Port, suggest
+
+
+class SourceError(Exception):
+    """A component spec cannot be resolved (unknown module or class, missing or bad FMU)."""
+
+
+class EngineNotAvailable(Exception):
+    """The requested way of running a component is not implemented yet."""
+
+
+@dataclass(frozen=True)
+class PythonSource:
+    """A component class given as "package.module:ClassName"."""
+
+    spec: str
+    cls: type
+
+    kind = "python"
+
+    def ports(self) -> tuple[Port, ...]:
+        return tuple(self.cls.ports())
+
+    def instantiate(self, name: str) -> Component:
+        return self.cls(name)
+
+
+@dataclass(frozen=True)
+class FmuSource:
+    """An FMI 2.0 co-simulation FMU file; its ports come from its modelDescription.xml."""
+
+    spec: str
+    path: Path
+    port_table: tuple[Port, ...]
+
+    kind = "fmu"
+
+    def ports(self) -> tuple[Port, ...]:
+        return self.port_table
+
+    def instantiate(self, name: str) -> Component:
+        raise EngineNotAvailable(
+            f"{name}: {self.path} is an FMU; FMU engine support comes later (use a Python "
+            f'component "module:Class" for now)')
+
+
+ComponentSource = PythonSource | FmuSource
+
+
+def resolve(spec: Any, base_dir: Path | None = None) -> ComponentSource:
+    """The source of a component spec; raises SourceError with a readable reason."""
+    if not isinstance(spec, str) or not spec.strip():
+        raise SourceError(f'component must be "module:Class" or a path to a .fmu file, got {spec!r}')
+    spec = spec.strip()
+    if spec.lower().endswith(".fmu"):
+        return _resolve_fmu(spec, base_dir)
+    if ":" not in spec:
+        raise SourceError(f'component "{spec}" must be "module:Class" (e.g. '
+                          f'"components.examples:Oscillator") or a path ending in .fmu')
+    return _resolve_python(spec)
+
+
+def _resolve_python(spec: str) -> PythonSource:
+    module_name, _, class_name = spec.partition(":")
+    if not module_name or not class_name:
+        raise SourceError(f'component "{spec}" must be "module:Class"')
+    try:
+        module = importlib.import_module(module_name)
+    except ModuleNotFoundError as error:
+        missing = error.name or ""
+        if missing == module_name or module_name.startswith(missing + "."):
+            raise SourceError(f'component "{spec}": no Python module named "{missing}"') from error
+        raise SourceError(f'component "{spec}": importing {module_name} failed: {error}') from error
+    except Exception as error:  # noqa: BLE001 - any import-time failure is reported, not raised
+        raise SourceError(f'component "{spec}": importing {module_name} failed: '
+                          f"{type(error).__name__}: {error}") from error
+    cls = getattr(module, class_name, None)
+    if cls is None:
+        candidates = [n for n, v in vars(module).items()
+                      if inspect.isclass(v) and issubclass(v, Component) and v is not Component]
+        raise SourceError(f'component "{spec}": module {module_name} has no class '
+                          f'"{class_name}"{suggest(class_name, candidates)}')
+    if not (inspect.isclass(cls) and issubclass(cls, Component)):
+        raise SourceError(f'component "{spec}": {class_name} is not a subclass of '
+                          f"components.component.Component")
+    return PythonSource(spec, cls)
+
+
+_FMI_TYPES = {"Real": "Real", "Integer": "Integer", "Boolean": "Boolean", "String": "String",
+              "Enumeration": "Integer"}
+
+
+def _resolve_fmu(spec: str, base_dir: Path | None) -> FmuSource:
+    path = Path(spec).expanduser()
+    if not path.is_absolute():
+        path = (base_dir or Path.cwd()) / path
+    if not path.is_file():
+        raise SourceError(f'FMU file "{spec}" not found (looked for {path})')
+    try:
+        with zipfile.ZipFile(path) as archive:
+            text = archive.read("modelDescription.xml")
+    except (zipfile.BadZipFile, KeyError, OSError) as error:
+        raise SourceError(f'FMU file "{spec}" is not an FMU (a zip with modelDescription.xml): '
+                          f"{error}") from error
+    try:
+        root = ElementTree.fromstring(text)
+    except ElementTree.ParseError as error:
+        raise SourceError(f'FMU file "{spec}": modelDescription.xml is not valid XML: {error}') from error
+    return FmuSource(spec, path, _ports_of_model_description(root))
+
+
+def _ports_of_model_description(root: ElementTree.Element) -> tuple[Port, ...]:
+    ports = []
+    for variable in root.iter("ScalarVariable"):
+        causality = variable.get("causality", "local")
+        if causality not in ("input", "output", "parameter"):
+            continue
+        element = next((child for child in variable if child.tag in _FMI_TYPES), None)
+        if element is None:
+            continue
+        port_type = _FMI_TYPES[element.tag]
+        ports.append(Port(
+            name=variable.get("name", ""), causality=causality, type=port_type,
+            unit=element.get("unit", ""), start=_start_value(port_type, element.get("start")),
+            description=variable.get("description", ""),
+            minimum=_float_or_none(element.get("min")), maximum=_float_or_none(element.get("max"))))
+    return tuple(ports)
+
+
+def _start_value(port_type: str, text: str | None) -> Any:
+    if text is None:
+        return None
+    try:
+        if port_type == "Real":
+            return float(text)
+        if port_type == "Integer":
+            return int(text)
+        if port_type == "Boolean":
+            return text.strip().lower() in ("true", "1")
+    except ValueError:
+        return None
+    return text
+
+
+def _float_or_none(text: str | None) -> float | None:
+    try:
+        return None if text is None else float(text)
+    except ValueError:
+        return None
