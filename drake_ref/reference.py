@@ -166,7 +166,7 @@ class DrakeBiped:
         return bias[_XZ, 0].copy()
 
     def swing_ankle_velocity(self, theta, theta_dot) -> np.ndarray:
-        """Swing ankle velocity (x, z) in m/s, from Drake's body spatial velocity."""
+        """Swing ankle velocity (x, z) in m/s: Drake's translational Jacobian times v."""
         self._set(theta, theta_dot)
         return self.plant.CalcJacobianTranslationalVelocity(
             self.context, JacobianWrtVariable.kV, self._swing_shank_frame, SWING_ANKLE_IN_SHANK,
