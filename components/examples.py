@@ -142,26 +142,27 @@ class CounterParameters:
 
 
 class Counter(Component):
-    """Outputs `count` = start + the number of steps taken, and its own time (s)."""
+    """Outputs `count` = start + the number of steps taken, and the times the master gave it."""
 
     Parameters = CounterParameters
     signal_ports = (
         Port("count", "output", "Integer", "1", 0, "start + steps taken"),
         Port("value", "output", "Real", "1", 0.0, "the count as a real number"),
-        Port("clock", "output", "Real", "s", 0.0, "the component's own time"),
+        Port("step_start", "output", "Real", "s", 0.0,
+             "current_time of the last do_step (the start time at initialisation)"),
+        Port("step_size", "output", "Real", "s", 0.0, "step_size of the last do_step (0 at first)"),
     )
 
     def _initialize(self, start_time: float) -> None:
         self._state = {"count": self.parameters.start}
-        self._publish(start_time)
+        self.outputs.update(count=self._state["count"], value=float(self._state["count"]),
+                            step_start=start_time, step_size=0.0)
 
     def _do_step(self, current_time: float, step_size: float) -> None:
         self._state["count"] += 1
-        self._publish(current_time + step_size)
-
-    def _publish(self, time: float) -> None:
         count = self._state["count"]
-        self.outputs.update(count=count, value=float(count), clock=time)
+        self.outputs.update(count=count, value=float(count), step_start=current_time,
+                            step_size=step_size)
 
     def summary(self) -> dict:
         return {"final_count": self._state["count"]}
@@ -171,8 +172,8 @@ class Relay(Component):
     """output `y` at the end of a step = the input `u` it held during the step (y(t0) = u(t0))."""
 
     signal_ports = (
-        Port("u", "input", "Real", "1", 0.0, "value to pass on"),
-        Port("y", "output", "Real", "1", 0.0, "the input of the step just taken"),
+        Port("u", "input", "Real", "", 0.0, "value to pass on (any unit)"),
+        Port("y", "output", "Real", "", 0.0, "the input of the step just taken"),
     )
 
     def _initialize(self, start_time: float) -> None:
@@ -202,8 +203,8 @@ class Faulty(Component):
 
     Parameters = FaultyParameters
     signal_ports = (
-        Port("u", "input", "Real", "1", 0.0, "value to pass on"),
-        Port("y", "output", "Real", "1", 0.0, "the input, until the failure"),
+        Port("u", "input", "Real", "", 0.0, "value to pass on (any unit)"),
+        Port("y", "output", "Real", "", 0.0, "the input, until the failure"),
         Port("failed", "output", "Boolean", "", False, "true after a 'nan' failure"),
     )
 
