@@ -27,10 +27,12 @@ class ProgressBar:
         self._last_sim = start_s
         self._rtf: float | None = None
         self._drawn = False
+        self._latest: tuple[float, int] | None = None
 
     def update(self, sim_s: float, steps: int, force: bool = False) -> None:
         if not self.enabled:
             return
+        self._latest = (sim_s, steps)
         now = time.perf_counter()
         if not force and now - self._last_wall < self.interval:
             return
@@ -54,6 +56,15 @@ class ProgressBar:
                 f"steps {steps}/{self.total_steps}  RTF {rtf}  wall {elapsed:.1f} s{eta}")
 
     def close(self) -> None:
+        """Draw the final state and end the line."""
+        latest = self._latest
+        if self.enabled and latest is not None:
+            sim_s, steps = latest
+            elapsed = time.perf_counter() - self._wall0
+            if elapsed > 0 and sim_s > self.start_s:
+                self._rtf = (sim_s - self.start_s) / elapsed  # the whole run's average
+            self.stream.write("\r" + self.line(sim_s, steps, elapsed) + "\x1b[K")
+            self._drawn = True
         if self.enabled and self._drawn:
             self.stream.write("\n")
             self.stream.flush()

@@ -1,0 +1,204 @@
+"""The `biped-cosim` command line (see docs/cosim.md and /work/shared/INTERFACE.md).
+
+    biped-cosim run CONFIG --out DIR [--stop-time S] [--set INSTANCE.PARAM=VALUE]...
+                    [--engine native|libcosim] [--quiet] [--no-plots]
+    biped-cosim check CONFIG [--set ...] [--stop-time S]   validate a config, run nothing
+    biped-cosim plot DIR                                   redraw DIR/plots from DIR/results.csv
+    biped-cosim validate --json FILE                       model cross-validation (validation.report)
+    biped-cosim fmus build --out DIR                       (not implemented yet)
+    biped-cosim analyze poincare --config C --walks N --json FILE   (not implemented yet)
+    biped-cosim bench --json FILE                          (not implemented yet)
+
+Exit status: 0 completed or stopped by a stop condition, 1 the run failed (an error inside a
+component; results.csv and summary.json are still written), 2 a usage or config error (every
+config problem is printed), 130 interrupted by Ctrl-C (results so far are written).
+Errors print one readable message; set BIPED_COSIM_DEBUG=1 to see the traceback as well.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import os
+import sys
+import traceback
+from pathlib import Path
+
+EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
+
+
+class CliError(Exception):
+    """A problem to report in one line, with the exit status to use."""
+
+    def __init__(self, message: str, status: int = EXIT_USAGE):
+        super().__init__(message)
+        self.status = status
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="biped-cosim",
+        description="Co-simulation of a 5-link biped under NMPC (Heydari & Farrokhi reproduction).")
+    commands = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+
+    def add_system_options(sub):
+        sub.add_argument("config", metavar="CONFIG", help="system config (TOML)")
+        sub.add_argument("--stop-time", type=float, metavar="S",
+                         help="simulated stop time in s (replaces the config's stop_time)")
+        sub.add_argument("--set", dest="overrides", action="append", default=[],
+                         metavar="INSTANCE.PARAM=VALUE",
+                         help="override a parameter (VALUE read as a TOML literal when it is one, "
+                              "else as a string; vector elements as name[i]); repeatable")
+
+    run = commands.add_parser("run", help="run a co-simulation system",
+                              description="Run a co-simulation system; writes DIR/results.csv, "
+                                          "DIR/run.json, DIR/summary.json and DIR/plots/.")
+    add_system_options(run)
+    run.add_argument("--out", required=True, metavar="DIR", help="output directory")
+    run.add_argument("--engine", choices=("native", "libcosim"), default="native",
+                     help="native: the project's own master (default); libcosim: not yet available")
+    run.add_argument("--quiet", action="store_true", help="no progress bar and no warnings")
+    run.add_argument("--no-plots", action="store_true", help="do not draw DIR/plots/")
+
+    check = commands.add_parser("check", help="validate a system config without running it")
+    add_system_options(check)
+
+    plot = commands.add_parser("plot", help="redraw DIR/plots/ from DIR/results.csv")
+    plot.add_argument("dir", metavar="DIR")
+
+    validate = commands.add_parser("validate", help="cross-validate the model against Drake")
+    validate.add_argument("--json", required=True, metavar="FILE", help="report file to write")
+
+    fmus = commands.add_parser("fmus", help="FMU tools")
+    fmu_commands = fmus.add_subparsers(dest="fmus_command", metavar="ACTION", required=True)
+    build = fmu_commands.add_parser("build", help="build the components' FMI 2.0 FMUs")
+    build.add_argument("--out", required=True, metavar="DIR")
+
+    analyze = commands.add_parser("analyze", help="analyses of walks")
+    analyses = analyze.add_subparsers(dest="analysis", metavar="ANALYSIS", required=True)
+    poincare = analyses.add_parser("poincare", help="Poincare-map analysis")
+    poincare.add_argument("--config", required=True, metavar="CONFIG")
+    poincare.add_argument("--walks", type=int, required=True, metavar="N")
+    poincare.add_argument("--json", required=True, metavar="FILE")
+
+    bench = commands.add_parser("bench", help="the benchmark suite")
+    bench.add_argument("--json", required=True, metavar="FILE")
+    return parser
+
+
+def _load(args):
+    from cosim.checking import load_system
+    from cosim.config import parse_override
+    try:
+        overrides = [parse_override(text) for text in args.overrides]
+    except ValueError as error:
+        raise CliError(str(error)) from None
+    return load_system(Path(args.config), overrides, args.stop_time)
+
+
+def _print_warnings(system) -> None:
+    for warning in system.warnings:
+        print(f"biped-cosim: {warning}", file=sys.stderr)
+
+
+def command_run(args) -> int:
+    from cosim.run import RunInterrupted, describe_end, run_system
+    system = _load(args)
+    if not args.quiet:
+        _print_warnings(system)
+    try:
+        result = run_system(system, args.out, engine=args.engine,
+                            progress=False if args.quiet else None, plots=not args.no_plots)
+    except RunInterrupted as interrupted:
+        print(describe_end(interrupted.result), file=sys.stderr)
+        return EXIT_INTERRUPTED
+    print(describe_end(result))
+    plots = result.summary.get("plots")
+    if plots and "error" in plots:
+        print(f"biped-cosim: plots failed: {plots['error']}", file=sys.stderr)
+    elif plots:
+        print(f"plots: {len(plots['files'])} files in {Path(args.out) / 'plots'}")
+    return EXIT_FAILED if result.status == "error" else EXIT_OK
+
+
+def command_check(args) -> int:
+    system = _load(args)
+    _print_warnings(system)
+    print(f"{args.config}: valid ({len(system.instances)} instances, {len(system.links)} scalar "
+          f"connections, {system.n_steps} steps of {system.step_ticks / 1e9:g} s, "
+          f"{system.algorithm})")
+    return EXIT_OK
+
+
+def command_plot(args) -> int:
+    from cosim.plots import plot_run
+    directory = Path(args.dir)
+    if not (directory / "results.csv").is_file():
+        raise CliError(f"{directory}: no results.csv to plot (run `biped-cosim run CONFIG --out "
+                       f"{directory}` first)")
+    files = plot_run(directory)
+    print(f"plots: {len(files)} files in {directory / 'plots'}")
+    return EXIT_OK
+
+
+def command_validate(args) -> int:
+    try:
+        report = importlib.import_module("validation.report")
+    except ModuleNotFoundError as error:
+        if error.name in ("validation", "validation.report"):
+            raise CliError("validate: the cross-validation (module validation.report) is not "
+                           "available in this checkout yet") from None
+        raise
+    main = getattr(report, "main", None)
+    if main is None:
+        raise CliError("validate: validation.report has no main(argv)")
+    try:
+        status = main(["--json", args.json])
+    except SystemExit as exit_:
+        status = exit_.code
+    if status is None:
+        return EXIT_OK
+    return status if isinstance(status, int) else EXIT_FAILED
+
+
+def not_implemented(what: str):
+    def command(args) -> int:
+        raise CliError(f"{what}: not implemented yet")
+    return command
+
+
+COMMANDS = {
+    "run": command_run,
+    "check": command_check,
+    "plot": command_plot,
+    "validate": command_validate,
+    "fmus": not_implemented("fmus build"),
+    "analyze": not_implemented("analyze poincare"),
+    "bench": not_implemented("bench"),
+}
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    from cosim.issues import ConfigError
+    from cosim.run import EngineNotAvailableError
+    try:
+        return COMMANDS[args.command](args)
+    except ConfigError as error:
+        print(error, file=sys.stderr)
+        return EXIT_USAGE
+    except (CliError, EngineNotAvailableError) as error:
+        print(f"biped-cosim: error: {error}", file=sys.stderr)
+        return getattr(error, "status", EXIT_USAGE)
+    except KeyboardInterrupt:
+        print("biped-cosim: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except Exception as error:  # noqa: BLE001 - one readable line, no traceback
+        if os.environ.get("BIPED_COSIM_DEBUG"):
+            traceback.print_exc()
+        print(f"biped-cosim: error: {type(error).__name__}: {error}", file=sys.stderr)
+        return EXIT_FAILED
+
+
+if __name__ == "__main__":
+    sys.exit(main())

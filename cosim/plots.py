@@ -1,0 +1,586 @@
+"""Figures of a run, drawn from DIR/results.csv (and DIR/run.json) into DIR/plots/.
+
+For the biped plant instance (by convention named "plant") the paper's figures, each drawn only
+when its columns were recorded:
+
+    stick_diagram.png   the walk on the terrain (Figs. 10, 14)
+    cop.png             each loaded foot's centre of pressure inside its heel..toe band (Figs. 11, 15)
+    tips_x.png          horizontal position of the feet: legs 0/1 and stance/swing (Figs. 13, 16)
+    tips_z.png          vertical position of the feet (Figs. 12, 17)
+    torques.png         joint torques u1..u5 with the +-350 N m limits (Fig. 18)
+    com_velocity.png    horizontal velocity of the COM (Fig. 19)
+    phase_plane.png     theta2 vs theta_dot2 and theta4 vs theta_dot4 (Fig. 9)
+    joint_angles.png    theta1..theta5 with Table 2's limits
+    walk.gif            an animation of the walk
+
+Every other instance (and every instance of a system without a biped) gets generic time-series
+figures of its recorded ports, timeseries_<instance>.png. Matplotlib is used through its
+object-oriented API on the Agg canvas (no pyplot, no global state, no display needed).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+
+from cosim.biped_geometry import (FOOT_LENGTH_M, LINK_LENGTHS_M, THETA_LIMITS_DEG, TORQUE_LIMIT_NM,
+                                  link_points, terrain_profile)
+from cosim.results import read_results
+
+PLANT = "plant"
+LEG_COLOURS = ("tab:blue", "tab:red")
+TORSO_COLOUR = "0.15"
+TERRAIN_FACE, TERRAIN_EDGE = "0.85", "0.35"
+DSP_SHADE = dict(color="0.6", alpha=0.15, lw=0)
+DPI = 120
+
+
+class Run:
+    """results.csv as numpy arrays, with the run.json metadata (units, parameters) when present."""
+
+    def __init__(self, directory: Path):
+        self.directory = Path(directory)
+        raw = read_results(self.directory / "results.csv")
+        self.columns: dict[str, np.ndarray | list] = {
+            k: (np.asarray(v, dtype=float) if v and isinstance(v[0], float) else v)
+            for k, v in raw.items()}
+        self.time = np.asarray(self.columns.get("time", []), dtype=float)
+        meta_path = self.directory / "run.json"
+        self.meta: dict[str, Any] = {}
+        if meta_path.is_file():
+            try:
+                self.meta = json.loads(meta_path.read_text(encoding="utf-8"))
+            except (OSError, ValueError):
+                self.meta = {}
+        self.units = {c["name"]: c.get("unit", "") for c in self.meta.get("columns", [])}
+        self.types = {c["name"]: c.get("type", "Real") for c in self.meta.get("columns", [])}
+
+    def has(self, *names: str) -> bool:
+        return all(isinstance(self.columns.get(n), np.ndarray) for n in names)
+
+    def get(self, name: str) -> np.ndarray:
+        return self.columns[name]
+
+    def vector(self, prefix: str, size: int) -> np.ndarray:
+        return np.column_stack([self.columns[f"{prefix}[{i + 1}]"] for i in range(size)])
+
+    def parameters(self, instance: str) -> dict:
+        return dict(self.meta.get("instances", {}).get(instance, {}).get("parameters", {}))
+
+    def instances(self) -> list[str]:
+        names = []
+        for column in self.columns:
+            if column != "time" and "." in column:
+                name = column.split(".", 1)[0]
+                if name not in names:
+                    names.append(name)
+        return names
+
+
+def _figure(width: float, height: float) -> Figure:
+    figure = Figure(figsize=(width, height), dpi=DPI, layout="constrained")
+    FigureCanvasAgg(figure)
+    return figure
+
+
+def _save(figure: Figure, path: Path) -> Path:
+    figure.savefig(path, dpi=DPI)
+    return path
+
+
+def _shade_double_support(axes, run: Run, p: str) -> None:
+    if not run.has(f"{p}.phase"):
+        return
+    phase = run.get(f"{p}.phase") > 0.5
+    t = run.time
+    start = None
+    for i, flag in enumerate(phase):
+        if flag and start is None:
+            start = i
+        if start is not None and (not flag or i == len(phase) - 1):
+            end = i if not flag else i
+            axes.axvspan(t[start], t[end], **DSP_SHADE)
+            start = None
+
+
+def _dsp_legend_handle():
+    from matplotlib.patches import Patch
+    return Patch(facecolor="0.6", alpha=0.3, label="double support")
+
+
+# --------------------------------------------------------------------------------------------
+# the biped's figures
+
+
+def _biped_points(run: Run, p: str) -> dict[str, np.ndarray]:
+    lengths = LINK_LENGTHS_M
+    return link_points(run.vector(f"{p}.theta", 5), run.get(f"{p}.stance_tip_x"),
+                       run.get(f"{p}.stance_tip_z"), lengths)
+
+
+def _terrain(run: Run, p: str, x_min: float, x_max: float) -> np.ndarray:
+    return terrain_profile(run.parameters(p), x_min, x_max)
+
+
+def _draw_terrain(axes, profile: np.ndarray, bottom: float) -> None:
+    xs, zs = profile[:, 0], profile[:, 1]
+    polygon = np.vstack([profile, [[xs[-1], bottom], [xs[0], bottom]]])
+    axes.fill(polygon[:, 0], polygon[:, 1], facecolor=TERRAIN_FACE, edgecolor="none", zorder=0)
+    axes.plot(xs, zs, color=TERRAIN_EDGE, lw=1.2, zorder=1)
+
+
+def _legs(run: Run, p: str) -> np.ndarray:
+    """Which physical leg (0/1) is the stance leg at each sample (0 if not recorded)."""
+    if run.has(f"{p}.stance_leg"):
+        return (run.get(f"{p}.stance_leg") > 0.5).astype(int)
+    return np.zeros(len(run.time), dtype=int)
+
+
+def _stick_segments(points: dict[str, np.ndarray], i: int):
+    """(segment points, role) of sample i: stance leg, torso, swing leg, stance foot."""
+    ankle, knee, hip = points["ankle"][i], points["knee"][i], points["hip"][i]
+    return [
+        (np.array([ankle, knee, hip]), "stance"),
+        (np.array([hip, points["head"][i]]), "torso"),
+        (np.array([hip, points["knee2"][i], points["ankle2"][i]]), "swing"),
+        (np.array([ankle, ankle + (FOOT_LENGTH_M, 0.0)]), "stance"),
+    ]
+
+
+def _stick_samples(hip_x: np.ndarray, spacing: float, max_count: int = 80) -> list[int]:
+    """Samples at least `spacing` metres of hip travel apart (and the first and last)."""
+    chosen = [0]
+    for i in range(1, len(hip_x)):
+        if abs(hip_x[i] - hip_x[chosen[-1]]) >= spacing:
+            chosen.append(i)
+    if chosen[-1] != len(hip_x) - 1:
+        chosen.append(len(hip_x) - 1)
+    if len(chosen) > max_count:
+        chosen = [chosen[int(round(k))] for k in np.linspace(0, len(chosen) - 1, max_count)]
+    return chosen
+
+
+def _extent(points: dict[str, np.ndarray]) -> tuple[float, float, float, float]:
+    xs = np.concatenate([v[:, 0] for v in points.values()])
+    zs = np.concatenate([v[:, 1] for v in points.values()])
+    return float(xs.min()), float(xs.max()), float(zs.min()), float(zs.max())
+
+
+def figure_stick_diagram(run: Run, p: str, path: Path) -> Path | None:
+    needed = [f"{p}.theta[{i}]" for i in range(1, 6)] + [f"{p}.stance_tip_x", f"{p}.stance_tip_z"]
+    if not run.has(*needed):
+        return None
+    points = _biped_points(run, p)
+    legs = _legs(run, p)
+    x0, x1, z0, z1 = _extent(points)
+    x0, x1 = x0 - 0.3, x1 + FOOT_LENGTH_M + 0.3
+    profile = _terrain(run, p, x0, x1)
+    ground_low = min(z0, float(profile[:, 1].min())) - 0.15
+    width = float(np.clip((x1 - x0) * 2.2 + 1.0, 6.0, 16.0))
+    height = float(np.clip(width * (z1 - ground_low + 0.2) / (x1 - x0) + 0.9, 3.0, 8.0))
+    figure = _figure(width, height)
+    axes = figure.add_subplot()
+    _draw_terrain(axes, profile, ground_low)
+    samples = _stick_samples(points["hip"][:, 0], spacing=0.09)
+    for rank, i in enumerate(samples):
+        stance = legs[i]
+        alpha = 0.35 + 0.65 * (rank + 1) / len(samples)
+        for segment, role in _stick_segments(points, i):
+            colour = (TORSO_COLOUR if role == "torso"
+                      else LEG_COLOURS[stance] if role == "stance" else LEG_COLOURS[1 - stance])
+            axes.plot(segment[:, 0], segment[:, 1], color=colour, lw=1.0, alpha=alpha,
+                      solid_capstyle="round", zorder=2)
+    axes.plot(points["hip"][:, 0], points["hip"][:, 1], color="0.4", lw=0.8, ls=":", zorder=1,
+              label="hip path")
+    from matplotlib.lines import Line2D
+    handles = [Line2D([], [], color=LEG_COLOURS[0], label="leg 0"),
+               Line2D([], [], color=LEG_COLOURS[1], label="leg 1"),
+               Line2D([], [], color=TORSO_COLOUR, label="torso"),
+               Line2D([], [], color="0.4", ls=":", label="hip path")]
+    axes.legend(handles=handles, loc="upper left", fontsize=8, ncols=4, frameon=False)
+    axes.set_aspect("equal")
+    axes.set_xlim(x0, x1)
+    axes.set_ylim(ground_low, z1 + 0.25)
+    axes.set_xlabel("x (m)")
+    axes.set_ylabel("z (m)")
+    stairs = run.parameters(p).get("stairs", "")
+    title = "Stick diagram of the walk"
+    if stairs:
+        title += f"  (stairs {stairs})"
+    axes.set_title(title, fontsize=10)
+    return _save(figure, path)
+
+
+def figure_cop(run: Run, p: str, path: Path) -> Path | None:
+    if not run.has(f"{p}.stance_cop_x", f"{p}.stance_tip_x"):
+        return None
+    t = run.time
+    heel = run.get(f"{p}.stance_tip_x")
+    cop = run.get(f"{p}.stance_cop_x")
+    front = run.has(f"{p}.front_cop_x", f"{p}.swing_tip_x", f"{p}.phase")
+    dsp = run.get(f"{p}.phase") > 0.5 if front else np.zeros(len(t), dtype=bool)
+    margin = run.get(f"{p}.zmp_margin") if run.has(f"{p}.zmp_margin") else None
+    rows = 3 if margin is not None else 2
+    figure = _figure(9.0, 2.5 * rows + 0.3)
+    axes = figure.subplots(rows, 1, sharex=True)
+    # 1: world x, as the paper draws it
+    top = axes[0]
+    top.fill_between(t, heel, heel + FOOT_LENGTH_M, color=LEG_COLOURS[0], alpha=0.18, lw=0,
+                     label="stance foot (heel..toe)")
+    top.plot(t, cop, color=LEG_COLOURS[0], lw=1.3, label="stance foot CoP")
+    if front:
+        front_heel = np.where(dsp, run.get(f"{p}.swing_tip_x"), np.nan)
+        top.fill_between(t, front_heel, front_heel + FOOT_LENGTH_M, color=LEG_COLOURS[1],
+                         alpha=0.25, lw=0, label="front foot (double support)")
+        top.plot(t, np.where(dsp, run.get(f"{p}.front_cop_x"), np.nan), color=LEG_COLOURS[1],
+                 lw=1.3, marker=".", ms=3, label="front foot CoP")
+    top.set_ylabel("x (m)")
+    top.set_title("Centre of pressure within the support polygon", fontsize=10)
+    top.legend(fontsize=8, loc="upper left", ncols=2, frameon=False)
+    # 2: the same, measured from each foot's heel
+    middle = axes[1]
+    _shade_double_support(middle, run, p)
+    middle.axhspan(0.0, FOOT_LENGTH_M * 100, color="tab:green", alpha=0.08, lw=0)
+    for bound in (0.0, FOOT_LENGTH_M * 100):
+        middle.axhline(bound, color="tab:green", lw=0.9, ls="--")
+    middle.plot(t, (cop - heel) * 100, color=LEG_COLOURS[0], lw=1.3, label="stance foot")
+    if front:
+        middle.plot(t, np.where(dsp, run.get(f"{p}.front_cop_x") - run.get(f"{p}.swing_tip_x"),
+                                np.nan) * 100, color=LEG_COLOURS[1], lw=1.3, marker=".", ms=3,
+                    label="front foot")
+    middle.set_ylabel("CoP - heel (cm)")
+    middle.set_title("measured from the foot's heel (dashed: heel and toe)", fontsize=9)
+    middle.legend(fontsize=8, loc="upper left", ncols=2, frameon=False)
+    relative = (cop - heel) * 100
+    middle.set_ylim(min(-2.0, float(np.nanmin(relative)) - 1), max(FOOT_LENGTH_M * 100 + 5,
+                                                                   float(np.nanmax(relative)) + 1))
+    # 3: the plant's own margin
+    if margin is not None:
+        lower = axes[2]
+        _shade_double_support(lower, run, p)
+        lower.plot(t, margin * 100.0, color="0.2", lw=1.1)
+        lower.axhline(0.0, color="tab:red", lw=0.9, ls="--")
+        inside = float(np.mean(margin >= 0.0)) * 100.0
+        lower.set_ylabel("CoP margin (cm)")
+        lower.set_title(f"smallest distance of a loaded foot's CoP to its foot's edge "
+                        f"(>= 0 at {inside:.1f} % of the samples)", fontsize=9)
+        lower.set_ylim(min(-1.0, float(margin.min()) * 100 - 0.5),
+                       max(FOOT_LENGTH_M * 50.0 + 1.0, float(margin.max()) * 100 + 1))
+    axes[0].set_xlim(t[0], t[-1])
+    axes[-1].set_xlabel("time (s)")
+    return _save(figure, path)
+
+
+def _physical_tips(run: Run, p: str, axis: str) -> tuple[np.ndarray, np.ndarray]:
+    stance = run.get(f"{p}.stance_tip_{axis}")
+    swing = run.get(f"{p}.swing_tip_{axis}")
+    legs = _legs(run, p)
+    leg0 = np.where(legs == 0, stance, swing)
+    leg1 = np.where(legs == 1, stance, swing)
+    return leg0, leg1
+
+
+def figure_tips(run: Run, p: str, axis: str, path: Path) -> Path | None:
+    if not run.has(f"{p}.stance_tip_{axis}", f"{p}.swing_tip_{axis}"):
+        return None
+    t = run.time
+    word = "Horizontal" if axis == "x" else "Vertical"
+    figure = _figure(9.0, 5.5)
+    top = figure.add_subplot(2, 1, 1)
+    bottom = figure.add_subplot(2, 1, 2, sharex=top)
+    leg0, leg1 = _physical_tips(run, p, axis)
+    for axes in (top, bottom):
+        _shade_double_support(axes, run, p)
+    top.plot(t, leg0, color=LEG_COLOURS[0], lw=1.3, label="leg 0")
+    top.plot(t, leg1, color=LEG_COLOURS[1], lw=1.3, label="leg 1")
+    top.set_title(f"{word} position of the feet (ankle = heel), world frame", fontsize=10)
+    bottom.plot(t, run.get(f"{p}.stance_tip_{axis}"), color="0.2", lw=1.3, label="stance tip")
+    bottom.plot(t, run.get(f"{p}.swing_tip_{axis}"), color="tab:green", lw=1.3, label="swing tip")
+    for axes in (top, bottom):
+        axes.set_ylabel(f"{axis} (m)")
+        handles, _ = axes.get_legend_handles_labels()
+        if run.has(f"{p}.phase"):
+            handles.append(_dsp_legend_handle())
+        axes.legend(handles=handles, fontsize=8, loc="upper left", frameon=False, ncols=3)
+        axes.set_xlim(t[0], t[-1])
+    top.tick_params(labelbottom=False)
+    bottom.set_xlabel("time (s)")
+    return _save(figure, path)
+
+
+def _torque_columns(run: Run, p: str) -> tuple[str, list[str]] | None:
+    for owner in [p] + [name for name in run.instances() if name != p]:
+        names = [f"{owner}.u[{i}]" for i in range(1, 6)]
+        if run.has(*names):
+            return owner, names
+    return None
+
+
+def figure_torques(run: Run, p: str, path: Path) -> Path | None:
+    found = _torque_columns(run, p)
+    if found is None:
+        return None
+    owner, names = found
+    t = run.time
+    joints = ("stance ankle", "stance knee", "stance hip", "swing hip", "swing knee")
+    figure = _figure(9.0, 8.0)
+    axes_list = figure.subplots(5, 1, sharex=True)
+    peak = max(float(np.max(np.abs(run.get(n)))) for n in names)
+    limit = max(TORQUE_LIMIT_NM * 1.15, peak * 1.1)
+    for i, (axes, name) in enumerate(zip(axes_list, names)):
+        axes.plot(t, run.get(name), color="tab:blue", lw=1.1, drawstyle="steps-post")
+        for sign in (-1, 1):
+            axes.axhline(sign * TORQUE_LIMIT_NM, color="tab:red", lw=0.9, ls="--")
+        axes.set_ylim(-limit, limit)
+        axes.set_ylabel(f"u{i + 1} (N m)")
+        axes.text(0.005, 0.92, joints[i], transform=axes.transAxes, fontsize=8, va="top")
+        axes.set_xlim(t[0], t[-1])
+    axes_list[0].set_title(f"Joint torques ({owner}.u; dashed: the +-{TORQUE_LIMIT_NM:.0f} N m "
+                           "limits)", fontsize=10)
+    axes_list[-1].set_xlabel("time (s)")
+    return _save(figure, path)
+
+
+def figure_com_velocity(run: Run, p: str, path: Path) -> Path | None:
+    if not run.has(f"{p}.com_vx"):
+        return None
+    t = run.time
+    figure = _figure(9.0, 3.6)
+    axes = figure.add_subplot()
+    _shade_double_support(axes, run, p)
+    vx = run.get(f"{p}.com_vx")
+    axes.plot(t, vx, color="tab:blue", lw=1.3, label="COM horizontal velocity")
+    axes.axhline(0.0, color="0.3", lw=0.8)
+    axes.axhline(float(np.mean(vx)), color="tab:orange", lw=0.9, ls="--",
+                 label=f"mean {np.mean(vx):.3f} m/s")
+    handles, _ = axes.get_legend_handles_labels()
+    if run.has(f"{p}.phase"):
+        handles.append(_dsp_legend_handle())
+    axes.legend(handles=handles, fontsize=8, loc="upper left", frameon=False, ncols=3)
+    axes.set_xlim(t[0], t[-1])
+    low, high = min(0.0, float(vx.min())), max(0.0, float(vx.max()))
+    axes.set_ylim(low - 0.05 * (high - low + 1e-9), high + 0.3 * (high - low + 1e-9))
+    axes.set_xlabel("time (s)")
+    axes.set_ylabel("COM vx (m/s)")
+    axes.set_title("Horizontal velocity of the centre of mass", fontsize=10)
+    return _save(figure, path)
+
+
+def _step_pieces(run: Run, p: str) -> list[slice]:
+    """Index ranges between relabellings (a new stance leg), so lines do not jump across them."""
+    legs = _legs(run, p)
+    cuts = [0] + [i for i in range(1, len(legs)) if legs[i] != legs[i - 1]] + [len(legs)]
+    return [slice(a, b) for a, b in zip(cuts[:-1], cuts[1:]) if b > a]
+
+
+def figure_phase_plane(run: Run, p: str, path: Path) -> Path | None:
+    names = [f"{p}.theta[2]", f"{p}.theta_dot[2]", f"{p}.theta[4]", f"{p}.theta_dot[4]"]
+    if not run.has(*names):
+        return None
+    from matplotlib import colormaps
+    figure = _figure(10.0, 4.6)
+    pieces = _step_pieces(run, p)
+    colours = colormaps["viridis"](np.linspace(0.0, 0.9, max(len(pieces), 1)))
+    for column, (joint, label) in enumerate(((2, "stance thigh"), (4, "swing thigh"))):
+        axes = figure.add_subplot(1, 2, column + 1)
+        q, dq = run.get(f"{p}.theta[{joint}]"), run.get(f"{p}.theta_dot[{joint}]")
+        for colour, piece in zip(colours, pieces):
+            axes.plot(q[piece], dq[piece], color=colour, lw=1.0)
+        axes.plot(q[0], dq[0], "o", color="tab:red", ms=5, label="start")
+        axes.set_xlabel(f"theta{joint} (rad)")
+        axes.set_ylabel(f"theta_dot{joint} (rad/s)")
+        axes.set_title(f"Phase plane of joint {joint} ({label})", fontsize=10)
+        axes.grid(alpha=0.3)
+        axes.legend(fontsize=8, frameon=False, loc="best")
+    from matplotlib.cm import ScalarMappable
+    from matplotlib.colors import Normalize
+    mappable = ScalarMappable(Normalize(1, max(len(pieces), 2)), colormaps["viridis"])
+    bar = figure.colorbar(mappable, ax=figure.axes, shrink=0.85, pad=0.01)
+    bar.set_label("step (one curve per stance phase)", fontsize=8)
+    return _save(figure, path)
+
+
+def figure_joint_angles(run: Run, p: str, path: Path) -> Path | None:
+    names = [f"{p}.theta[{i}]" for i in range(1, 6)]
+    if not run.has(*names):
+        return None
+    t = run.time
+    links = ("stance shank", "stance thigh", "torso", "swing thigh", "swing shank")
+    figure = _figure(9.0, 8.0)
+    axes_list = figure.subplots(5, 1, sharex=True)
+    for i, (axes, name) in enumerate(zip(axes_list, names)):
+        _shade_double_support(axes, run, p)
+        axes.plot(t, np.degrees(run.get(name)), color="tab:blue", lw=1.1)
+        for bound in THETA_LIMITS_DEG[i]:
+            axes.axhline(bound, color="tab:red", lw=0.8, ls="--")
+        axes.set_ylabel(f"theta{i + 1} (deg)")
+        axes.text(0.005, 0.92, links[i], transform=axes.transAxes, fontsize=8, va="top")
+        axes.set_xlim(t[0], t[-1])
+    axes_list[0].set_title("Absolute link angles (dashed: Table 2's limits, this project's "
+                           "convention)", fontsize=10)
+    axes_list[-1].set_xlabel("time (s)")
+    return _save(figure, path)
+
+
+def animate_walk(run: Run, p: str, path: Path, max_frames: int = 150, fps: float = 20.0,
+                 view_height: float = 2.3) -> Path | None:
+    """walk.gif: the robot on the terrain, the camera following the hip (real time when the
+    frames allow, else faster; the speed-up is printed in each frame)."""
+    needed = [f"{p}.theta[{i}]" for i in range(1, 6)] + [f"{p}.stance_tip_x", f"{p}.stance_tip_z"]
+    if not run.has(*needed) or len(run.time) < 2:
+        return None
+    from PIL import Image
+    points = _biped_points(run, p)
+    legs = _legs(run, p)
+    t = run.time
+    duration = t[-1] - t[0]
+    count = int(min(max_frames, max(2, math.floor(duration * fps) + 1)))
+    indices = np.searchsorted(t, np.linspace(t[0], t[-1], count), side="left").clip(0, len(t) - 1)
+    speed = duration / max((count - 1) / fps, 1e-9)
+
+    figure = Figure(figsize=(7.2, 3.6), dpi=80)
+    canvas = FigureCanvasAgg(figure)
+    box = (0.08, 0.14, 0.9, 0.78)
+    axes = figure.add_axes(box)
+    view_width = view_height * (7.2 * box[2]) / (3.6 * box[3])
+    x0, x1, z0, _ = _extent(points)
+    profile = _terrain(run, p, x0 - view_width, x1 + view_width)
+    _draw_terrain(axes, profile, min(z0, float(profile[:, 1].min())) - view_height)
+    axes.set_aspect("equal", adjustable="box")
+    axes.set_xlabel("x (m)")
+    axes.set_ylabel("z (m)")
+    lines = {name: axes.plot([], [], lw=width, solid_capstyle="round", zorder=3)[0]
+             for name, width in (("stance", 2.5), ("swing", 2.5), ("torso", 3.0),
+                                 ("stance_foot", 3.0), ("swing_foot", 3.0))}
+    lines["torso"].set_color(TORSO_COLOUR)
+    head, = axes.plot([], [], "o", color=TORSO_COLOUR, ms=6, zorder=4)
+    trail, = axes.plot([], [], color="0.5", lw=0.8, ls=":", zorder=2)
+    label = axes.set_title("", fontsize=9)
+    hip = points["hip"]
+    images = []
+    for index in indices:
+        segments = _stick_segments(points, index)
+        stance = legs[index]
+        ankle2 = points["ankle2"][index]
+        data = {"stance": segments[0][0], "torso": segments[1][0], "swing": segments[2][0],
+                "stance_foot": segments[3][0],
+                "swing_foot": np.array([ankle2, ankle2 + (FOOT_LENGTH_M, 0.0)])}
+        for name, xy in data.items():
+            lines[name].set_data(xy[:, 0], xy[:, 1])
+        for name in ("stance", "stance_foot"):
+            lines[name].set_color(LEG_COLOURS[stance])
+        for name in ("swing", "swing_foot"):
+            lines[name].set_color(LEG_COLOURS[1 - stance])
+        head.set_data([points["head"][index, 0]], [points["head"][index, 1]])
+        trail.set_data(hip[:index + 1, 0], hip[:index + 1, 1])
+        bottom = hip[index, 1] - 1.25
+        axes.set_xlim(hip[index, 0] - 0.45 * view_width, hip[index, 0] + 0.55 * view_width)
+        axes.set_ylim(bottom, bottom + view_height)
+        phase = ""
+        if run.has(f"{p}.phase"):
+            phase = ", double support" if run.get(f"{p}.phase")[index] > 0.5 else ", single support"
+        label.set_text(f"t = {t[index]:.2f} s{phase}   (playback x{speed:.1f} real time)")
+        canvas.draw()
+        images.append(Image.frombuffer("RGBA", canvas.get_width_height(), canvas.buffer_rgba(),
+                                       "raw", "RGBA", 0, 1).convert("RGB"))
+    palette = images[0].quantize(colors=64)
+    frames = [image.quantize(palette=palette) for image in images]
+    frames[0].save(path, save_all=True, append_images=frames[1:], duration=int(1000 / fps), loop=0)
+    return path
+
+
+# --------------------------------------------------------------------------------------------
+# generic time series
+
+_VECTOR = re.compile(r"(.*)\[(\d+)\]\Z")
+
+
+def _port_groups(run: Run, instance: str) -> list[tuple[str, list[str]]]:
+    """(label, columns) per axes: a vector's elements share one axes; strings are left out."""
+    groups: dict[str, list[str]] = {}
+    for column, values in run.columns.items():
+        if not column.startswith(instance + ".") or not isinstance(values, np.ndarray):
+            continue
+        port = column[len(instance) + 1:]
+        match = _VECTOR.match(port)
+        groups.setdefault(match.group(1) if match else port, []).append(column)
+    return list(groups.items())
+
+
+def figure_timeseries(run: Run, instance: str, directory: Path, per_figure: int = 8) -> list[Path]:
+    groups = _port_groups(run, instance)
+    files = []
+    t = run.time
+    for number, start in enumerate(range(0, len(groups), per_figure)):
+        chunk = groups[start:start + per_figure]
+        figure = _figure(9.0, 1.0 + 1.7 * len(chunk))
+        axes_list = np.atleast_1d(figure.subplots(len(chunk), 1, sharex=True, squeeze=False)[:, 0])
+        for axes, (label, columns) in zip(axes_list, chunk):
+            kind = run.types.get(columns[0], "Real")
+            for column in columns:
+                # Reals are samples of a signal: a line; Integers and Booleans hold: steps
+                axes.plot(t, run.get(column), lw=1.2,
+                          drawstyle="default" if kind == "Real" else "steps-post",
+                          label=column.split(".", 1)[1] if len(columns) > 1 else None)
+            if kind == "Boolean":
+                axes.set_ylim(-0.15, 1.15)
+                axes.set_yticks([0, 1], ["false", "true"])
+            unit = run.units.get(columns[0], "")
+            axes.set_ylabel(f"{label} ({unit})" if unit and unit != "1" else label)
+            if len(columns) > 1:
+                axes.legend(fontsize=7, frameon=False, loc="upper left", bbox_to_anchor=(1.0, 1.0))
+            axes.grid(alpha=0.3)
+            axes.set_xlim(t[0], t[-1])
+        axes_list[0].set_title(f"Recorded ports of {instance}", fontsize=10)
+        axes_list[-1].set_xlabel("time (s)")
+        suffix = f"_{number + 1}" if len(groups) > per_figure else ""
+        files.append(_save(figure, directory / f"timeseries_{instance}{suffix}.png"))
+    return files
+
+
+# --------------------------------------------------------------------------------------------
+
+
+def is_biped(run: Run, p: str = PLANT) -> bool:
+    return run.has(*[f"{p}.theta[{i}]" for i in range(1, 6)])
+
+
+def plot_run(directory: str | Path, out: str | Path | None = None, *, animation: bool = True,
+             max_frames: int = 150) -> list[Path]:
+    """Draw every figure the recorded columns allow into `out` (default DIR/plots); the files."""
+    directory = Path(directory)
+    run = Run(directory)
+    target = Path(out) if out is not None else directory / "plots"
+    target.mkdir(parents=True, exist_ok=True)
+    files: list[Path | None] = []
+    if len(run.time) == 0:
+        return []
+    instances = run.instances()
+    if is_biped(run, PLANT):
+        p = PLANT
+        files += [
+            figure_stick_diagram(run, p, target / "stick_diagram.png"),
+            figure_cop(run, p, target / "cop.png"),
+            figure_tips(run, p, "x", target / "tips_x.png"),
+            figure_tips(run, p, "z", target / "tips_z.png"),
+            figure_torques(run, p, target / "torques.png"),
+            figure_com_velocity(run, p, target / "com_velocity.png"),
+            figure_phase_plane(run, p, target / "phase_plane.png"),
+            figure_joint_angles(run, p, target / "joint_angles.png"),
+        ]
+        if animation:
+            files.append(animate_walk(run, p, target / "walk.gif", max_frames=max_frames))
+        instances = [name for name in instances if name != p]
+    for name in instances:
+        files += figure_timeseries(run, name, target)
+    return [f for f in files if f is not None]
+
+
+__all__ = ["plot_run", "Run", "is_biped"]
