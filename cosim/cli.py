@@ -112,7 +112,7 @@ def command_run(args) -> int:
     except RunInterrupted as interrupted:
         print(describe_end(interrupted.result), file=sys.stderr)
         return EXIT_INTERRUPTED
-    print(describe_end(result))
+    print(describe_end(result), file=sys.stderr if result.status == "error" else sys.stdout)
     plots = result.summary.get("plots")
     if plots and "error" in plots:
         print(f"biped-cosim: plots failed: {plots['error']}", file=sys.stderr)

@@ -1,0 +1,178 @@
+"""The biped-cosim command line: exit status, one readable message, every config issue printed."""
+
+from __future__ import annotations
+
+import io
+import json
+import subprocess
+import sys
+import types
+from pathlib import Path
+
+import pytest
+
+from cosim.cli import main
+from cosim.progress import ProgressBar
+
+OSCILLATOR = "configs/examples/oscillator_pd.toml"
+
+
+def run_cli(capsys, *argv):
+    status = main(list(argv))
+    out, err = capsys.readouterr()
+    return status, out, err
+
+
+def test_run_writes_results_summary_and_plots(tmp_path, capsys):
+    status, out, err = run_cli(capsys, "run", OSCILLATOR, "--out", str(tmp_path), "--stop-time", "0.6")
+    assert status == 0, err
+    assert "completed: 0.600 s simulated" in out and "plots: 2 files" in out
+    assert (tmp_path / "results.csv").is_file() and (tmp_path / "plots" / "timeseries_plant.png").is_file()
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["status"] == "completed" and summary["steps_taken"] == 20
+
+
+def test_set_overrides_parameters_and_vector_elements(tmp_path, capsys):
+    status, _, err = run_cli(capsys, "run", OSCILLATOR, "--out", str(tmp_path), "--no-plots",
+                             "--set", "plant.initial_state[2]=0.25", "--set", "controller.kp=12")
+    assert status == 0, err
+    run = json.loads((tmp_path / "run.json").read_text())
+    assert run["instances"]["plant"]["parameters_set"] == {"mass": 1.0, "stiffness": 40.0,
+                                                           "damping": 0.5, "initial_state[1]": 0.0,
+                                                           "initial_state[2]": 0.25}
+    assert run["instances"]["controller"]["parameters"]["kp"] == 12.0
+    assert run["overrides"] == ["plant.initial_state[2]=0.25", "controller.kp=12"]
+
+
+def test_unknown_instance_or_parameter_in_set_is_named(tmp_path, capsys):
+    status, out, err = run_cli(capsys, "run", OSCILLATOR, "--out", str(tmp_path),
+                               "--set", "plnt.mass=2", "--set", "controller.kpp=3")
+    assert status == 2 and out == ""
+    assert 'unknown instance "plnt" (did you mean "plant"?)' in err
+    assert 'instance "controller" has no parameter "kpp" (did you mean "kp"?)' in err
+    assert "Traceback" not in err
+    assert not (tmp_path / "results.csv").exists()  # nothing ran
+
+
+def test_a_bad_config_prints_every_issue_and_no_traceback(tmp_path, capsys):
+    config = tmp_path / "bad.toml"
+    config.write_text('stop_time = 0.31\nstep = 0.03\n[instances.a]\ncomponent = "components.examples:Countr"\n')
+    status, _, err = run_cli(capsys, "run", str(config), "--out", str(tmp_path / "out"))
+    assert status == 2
+    assert f"{config}: 3 errors in the system config" in err
+    assert 'unknown key "step"' in err and "does not divide" in err and '"Counter"' in err
+    assert "Traceback" not in err
+
+
+def test_check_validates_without_running(capsys):
+    status, out, _ = run_cli(capsys, "check", "configs/examples/delay_chain.toml")
+    assert status == 0 and "valid (3 instances, 2 scalar connections, 10 steps of 0.03 s" in out
+
+
+def test_a_failing_component_exits_1_with_its_instance_named(tmp_path, capsys):
+    config = tmp_path / "faulty.toml"
+    config.write_text('stop_time = 0.3\n[instances.faulty]\ncomponent = "components.examples:Faulty"\n'
+                      'parameters = { fail_at = 0.06 }\n')
+    status, out, err = run_cli(capsys, "run", str(config), "--out", str(tmp_path / "again"),
+                               "--no-plots", "--quiet")
+    assert status == 1
+    assert 'error at t = 0.060 s: instance "faulty" failed in do_step' in err and out == ""
+    assert json.loads((tmp_path / "again" / "summary.json").read_text())["error"]["instance"] == "faulty"
+
+
+def test_ctrl_c_exits_130_and_keeps_the_results(tmp_path, capsys):
+    config = tmp_path / "interrupt.toml"
+    config.write_text('stop_time = 0.3\n[instances.faulty]\ncomponent = "components.examples:Faulty"\n'
+                      'parameters = { fail_at = 0.06, failure = "interrupt" }\n')
+    status, _, err = run_cli(capsys, "run", str(config), "--out", str(tmp_path), "--no-plots")
+    assert status == 130
+    assert "interrupted at t = 0.060 s" in err
+    assert json.loads((tmp_path / "summary.json").read_text())["status"] == "interrupted"
+    assert len((tmp_path / "results.csv").read_text().splitlines()) == 4
+
+
+def test_libcosim_engine_is_a_clear_error(tmp_path, capsys):
+    status, _, err = run_cli(capsys, "run", OSCILLATOR, "--out", str(tmp_path), "--engine", "libcosim")
+    assert status == 2 and "--engine libcosim is not yet available" in err
+
+
+def test_quiet_prints_no_warnings(tmp_path, capsys):
+    config = tmp_path / "warn.toml"
+    config.write_text('stop_time = 0.06\nrecord = ["a.count"]\n[instances.a]\n'
+                      'component = "components.examples:Counter"\n')
+    status, _, err = run_cli(capsys, "run", str(config), "--out", str(tmp_path / "1"), "--no-plots")
+    assert status == 0 and "neither connected nor recorded" in err
+    status, _, err = run_cli(capsys, "run", str(config), "--out", str(tmp_path / "2"), "--no-plots",
+                             "--quiet")
+    assert status == 0 and err == ""
+
+
+def test_plot_redraws_from_results(tmp_path, capsys):
+    assert main(["run", OSCILLATOR, "--out", str(tmp_path), "--no-plots", "--stop-time", "0.3"]) == 0
+    capsys.readouterr()
+    status, out, _ = run_cli(capsys, "plot", str(tmp_path))
+    assert status == 0 and "plots: 2 files" in out
+    status, _, err = run_cli(capsys, "plot", str(tmp_path / "nothing"))
+    assert status == 2 and "no results.csv to plot" in err
+
+
+def test_validate_calls_validation_report_main(tmp_path, capsys, monkeypatch):
+    calls = []
+    fake = types.ModuleType("validation.report")
+    fake.main = lambda argv: calls.append(argv) or 3
+    monkeypatch.setitem(sys.modules, "validation.report", fake)
+    status, _, _ = run_cli(capsys, "validate", "--json", str(tmp_path / "v.json"))
+    assert status == 3 and calls == [["--json", str(tmp_path / "v.json")]]
+
+
+def test_validate_without_the_module_exits_2(tmp_path, capsys, monkeypatch):
+    monkeypatch.setitem(sys.modules, "validation.report", None)
+    status, _, err = run_cli(capsys, "validate", "--json", str(tmp_path / "v.json"))
+    assert status == 2 and "validation.report" in err and "not available" in err
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["fmus", "build", "--out", "x"], "fmus build: not implemented yet"),
+    (["analyze", "poincare", "--config", "c", "--walks", "3", "--json", "f"],
+     "analyze poincare: not implemented yet"),
+    (["bench", "--json", "f"], "bench: not implemented yet"),
+])
+def test_later_commands_say_they_are_not_implemented(capsys, argv, words):
+    status, _, err = run_cli(capsys, *argv)
+    assert status == 2 and words in err
+
+
+def test_an_unexpected_error_is_one_line(tmp_path, capsys):
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    status, _, err = run_cli(capsys, "run", OSCILLATOR, "--out", str(blocker / "sub"), "--no-plots")
+    assert status == 1 and err.startswith("biped-cosim: error: ") and "Traceback" not in err
+    assert len(err.strip().splitlines()) == 1
+
+
+def test_the_console_script_is_installed():
+    script = Path(sys.executable).parent / "biped-cosim"
+    completed = subprocess.run([str(script), "--help"], capture_output=True, text=True, timeout=60)
+    assert completed.returncode == 0
+    for command in ("run", "plot", "validate", "fmus", "analyze", "bench"):
+        assert command in completed.stdout
+
+
+def test_progress_bar_draws_only_on_a_terminal():
+    class Terminal(io.StringIO):
+        def isatty(self):
+            return True
+
+    stream = Terminal()
+    bar = ProgressBar(0.0, 3.0, 100, stream=stream, interval=0.0)
+    bar.update(0.0, 0)
+    bar.update(1.5, 50)
+    bar.close()
+    text = stream.getvalue()
+    assert "\r[" in text and "t = 1.500/3.000 s" in text and "steps 50/100" in text
+    assert "RTF" in text and text.endswith("\n")
+    quiet = io.StringIO()
+    bar = ProgressBar(0.0, 3.0, 100, stream=quiet, interval=0.0)
+    bar.update(1.5, 50)
+    bar.close()
+    assert quiet.getvalue() == ""
