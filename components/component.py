@@ -189,7 +189,16 @@ class Component:
 
     @classmethod
     def port_map(cls) -> dict[str, Port]:
-        return {p.name: p for p in cls.ports()}
+        return dict(cls._port_table())
+
+    @classmethod
+    def _port_table(cls) -> dict[str, Port]:
+        """`port_map()` built once per class (the port table is static) and shared: read only."""
+        table = cls.__dict__.get("_port_table_cache")
+        if table is None:
+            table = {p.name: p for p in cls.ports()}
+            cls._port_table_cache = table
+        return table
 
     @classmethod
     def input_ports(cls) -> tuple[Port, ...]:
@@ -200,7 +209,7 @@ class Component:
         return tuple(p for p in cls.signal_ports if p.causality == "output")
 
     def _port(self, name: str, causality: Causality) -> Port:
-        port = self.port_map().get(name)
+        port = self._port_table().get(name)
         if port is None or port.causality != causality:
             names = [p.name for p in self.ports() if p.causality == causality]
             kind = "an input" if causality == "input" else f"a {causality}"
