@@ -1,0 +1,240 @@
+"""The rigid model's assumptions, as margins that a hybrid simulation checks while it integrates.
+
+Shared by every plant backend (the hand-derived `components.hybrid_plant` and, later, the
+Drake-backed one): a backend builds a `ContactSample` (world-frame positions, the feet's ground
+forces, the stance ankle torque) at each integrator output point and asks `assumption_margins` for
+the margins. Every margin is >= 0 while its assumption holds and changes sign where it breaks, so a
+backend can also use them as witness (event) functions to locate the instant of a violation.
+`describe_violation` turns the first violated margin into the fall reason (what, where, when).
+
+What is checked (docs/plant.md has the table):
+- each ankle-actuated foot (the stance foot; the rear foot in double support): its centre of
+  pressure inside [heel, toe] (else it would tip), written as moments so that it stays continuous
+  when the load vanishes: heel `-u1 >= 0`, toe `w F_z + u1 >= 0`;
+- its normal force > 0 in single support (else it would lift; in double support the rear foot's
+  normal force reaching zero is the lift-off event, not a fall);
+- |F_x| <= mu F_z (else it would slip); the same for the passive front foot in double support
+  (whose centre of pressure is its heel by construction, so it has no tipping check);
+- the hip at least `min_hip_height` above the stance tread;
+- every link (stance shank, stance thigh, torso up to the head, swing thigh, swing shank) and the
+  swing foot's sole [ankle, ankle + w] clear of the solid (risers, stair edges, treads below);
+- at touchdown: the impact impulse pushing into the ground and inside the friction cone, and the
+  landing sole fully supported by one tread (`classify_landing`).
+
+Tolerances (`CheckSettings`): a foot may carry up to `force_tolerance` N outside its friction cone
+(and `force_tolerance * w` N m of ankle moment outside its foot), so that a load vanishing at
+lift-off is not reported as a slip of the last newton; geometry may penetrate by
+`penetration_tolerance` m; a landing counts as on a tread within `contact_tolerance` m.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from components.terrain import Terrain
+
+SINGLE_SUPPORT = 0
+DOUBLE_SUPPORT = 1
+
+#: Link segments as (name, lower point, upper point) over the point names of `ContactSample.points`.
+LINK_SEGMENTS = (
+    ("stance shank", "stance_ankle", "knee_stance"),
+    ("stance thigh", "knee_stance", "hip"),
+    ("torso (hip to head)", "hip", "head"),
+    ("swing thigh", "hip", "knee_swing"),
+    ("swing shank", "knee_swing", "swing_ankle"),
+)
+
+
+@dataclass(frozen=True)
+class CheckSettings:
+    """Limits and tolerances of the checks (SI units)."""
+
+    friction_coefficient: float = 0.8
+    min_hip_height: float = 0.6
+    foot_length: float = 0.2
+    force_tolerance: float = 1.0
+    penetration_tolerance: float = 1e-4
+    contact_tolerance: float = 1e-6
+    impulse_tolerance: float = 1e-9
+
+
+@dataclass(frozen=True)
+class ContactSample:
+    """What the checks need at one instant (world frame, m, N, N m).
+
+    `points` maps stance_ankle, knee_stance, hip, head, knee_swing, swing_ankle to (x, z).
+    `stance_force` is the ground's force (F_x, F_z) on the stance foot (the rear one in double
+    support), `front_force` the one on the front foot (zeros in single support), `stance_ankle_torque`
+    the stance ankle's joint torque u1 (the foot receives -u1). `stance_tread_z` is the height of
+    the tread under the stance foot.
+    """
+
+    t: float
+    phase: int
+    points: dict
+    stance_force: tuple[float, float]
+    front_force: tuple[float, float]
+    stance_ankle_torque: float
+    stance_tread_z: float
+
+
+def stance_cop_x(sample: ContactSample) -> float:
+    """x of the stance foot's centre of pressure (m); nan without load."""
+    fz = sample.stance_force[1]
+    return sample.points["stance_ankle"][0] - sample.stance_ankle_torque / fz if fz > 0 else math.nan
+
+
+def zmp_margin(sample: ContactSample, foot_length: float) -> float:
+    """Smallest distance of the stance foot's centre of pressure to its heel or toe (m).
+
+    Negative when outside the foot; -1.0 (a flag value) when the foot carries no load.
+    """
+    fz = sample.stance_force[1]
+    if not fz > 0.0:
+        return -1.0
+    offset = -sample.stance_ankle_torque / fz
+    return min(offset, foot_length - offset)
+
+
+def assumption_margins(sample: ContactSample, terrain: Terrain,
+                       settings: CheckSettings) -> dict[str, float]:
+    """Every assumption's margin at `sample` (>= 0 while it holds), by check name."""
+    w = settings.foot_length
+    mu = settings.friction_coefficient
+    eps_f = settings.force_tolerance
+    eps_m = settings.force_tolerance * w
+    eps_x = settings.penetration_tolerance
+    fx, fz = sample.stance_force
+    u1 = sample.stance_ankle_torque
+    margins = {
+        "stance_heel": -u1 + eps_m,
+        "stance_toe": w * fz + u1 + eps_m,
+        "stance_friction": mu * fz - abs(fx) + eps_f,
+    }
+    if sample.phase == SINGLE_SUPPORT:
+        margins["stance_normal"] = fz
+    else:
+        lx, lz = sample.front_force
+        margins["front_normal"] = lz
+        margins["front_friction"] = mu * lz - abs(lx) + eps_f
+    p = sample.points
+    margins["hip_height"] = p["hip"][1] - sample.stance_tread_z - settings.min_hip_height
+    for name, lower, upper in LINK_SEGMENTS:
+        margins[name] = terrain.segment_clearance(p[lower], p[upper]) + eps_x
+    if sample.phase == SINGLE_SUPPORT:
+        ankle = p["swing_ankle"]
+        margins["swing foot"] = terrain.segment_clearance(ankle, (ankle[0] + w, ankle[1])) + eps_x
+    return margins
+
+
+def first_violation(margins: dict[str, float]) -> str | None:
+    """The name of the most violated margin, or None when all hold (nan counts as violated)."""
+    worst, worst_value = None, 0.0
+    for name, value in margins.items():
+        if not value >= worst_value:
+            if math.isnan(value):
+                return name
+            worst, worst_value = name, value
+    return worst
+
+
+def min_margin(margins: dict[str, float]) -> float:
+    value = min(margins.values())
+    return value if not any(math.isnan(v) for v in margins.values()) else -math.inf
+
+
+def describe_violation(name: str, sample: ContactSample, terrain: Terrain,
+                       settings: CheckSettings) -> str:
+    """A fall reason naming what failed, where and when."""
+    w = settings.foot_length
+    p = sample.points
+    heel = p["stance_ankle"][0]
+    fx, fz = sample.stance_force
+    when = f"at t={sample.t:.4f} s"
+    foot = "rear (stance) foot" if sample.phase == DOUBLE_SUPPORT else "stance foot"
+    if name in ("stance_heel", "stance_toe"):
+        cop = stance_cop_x(sample)
+        where = f"x={cop:.4f} m" if math.isfinite(cop) else f"(ankle torque {sample.stance_ankle_torque:.3g} N.m with normal force {fz:.3g} N)"
+        edge = "heel" if name == "stance_heel" else "toe"
+        return (f"{foot} would tip: its centre of pressure {where} is past its {edge}, "
+                f"foot spans [{heel:.4f}, {heel + w:.4f}] m, {when}")
+    if name == "stance_normal":
+        return f"{foot} would lift off the ground: normal force {fz:.4g} N <= 0 {when} (flight)"
+    if name == "stance_friction":
+        return (f"{foot} would slip: |F_x| = {abs(fx):.4g} N > mu F_z = "
+                f"{settings.friction_coefficient * fz:.4g} N at x={heel:.4f} m {when}")
+    if name == "front_normal":
+        return (f"front foot would lift in double support: normal force "
+                f"{sample.front_force[1]:.4g} N <= 0 at x={p['swing_ankle'][0]:.4f} m {when}")
+    if name == "front_friction":
+        lx, lz = sample.front_force
+        return (f"front foot would slip: |F_x| = {abs(lx):.4g} N > mu F_z = "
+                f"{settings.friction_coefficient * lz:.4g} N at x={p['swing_ankle'][0]:.4f} m {when}")
+    if name == "hip_height":
+        return (f"hip too low: {p['hip'][1] - sample.stance_tread_z:.4f} m above the stance tread "
+                f"< min_hip_height {settings.min_hip_height:.4f} m {when}")
+    if name == "swing foot":
+        ankle = p["swing_ankle"]
+        return (f"swing foot (sole from x={ankle[0]:.4f} to {ankle[0] + w:.4f} m at z={ankle[1]:.4f} m) "
+                f"hit {_what_is_hit(terrain, ankle, (ankle[0] + w, ankle[1]))} "
+                f"before a touchdown ahead of the stance foot {when}")
+    for link, lower, upper in LINK_SEGMENTS:
+        if name == link:
+            a, b = p[lower], p[upper]
+            kind = "swing leg" if "swing" in link else "body"
+            return (f"{kind} collision: the {link} (from ({a[0]:.4f}, {a[1]:.4f}) to "
+                    f"({b[0]:.4f}, {b[1]:.4f}) m) hit {_what_is_hit(terrain, a, b)} {when}")
+    return f"assumption {name!r} violated {when}"
+
+
+def _what_is_hit(terrain: Terrain, a, b) -> str:
+    """'the riser at x=...', 'the stair edge at (...)' or 'the tread at z=...' for a penetrating segment."""
+    lo, hi = sorted((float(a[0]), float(b[0])))
+    for x in terrain.riser_xs():
+        if lo < x < hi or (lo == hi == x):
+            k = terrain.tread_index(x)
+            top = max(terrain.treads[k].z, terrain.treads[k - 1].z)
+            za = a[1] + (b[1] - a[1]) * (x - a[0]) / (b[0] - a[0]) if b[0] != a[0] else min(a[1], b[1])
+            if za < top:
+                return f"the riser / stair edge at x={x:.4f} m (edge z={top:.4f} m)"
+    for point in (a, b):
+        tread = terrain.tread_at(point[0])
+        if point[1] < terrain.height(point[0]):
+            return f"the tread at z={tread.z:.4f} m (x in [{tread.x_start:.4f}, {tread.x_end:.4f}] m)"
+    return "the terrain"
+
+
+# -- touchdown ---------------------------------------------------------------------------------
+def classify_landing(terrain: Terrain, ankle, foot_length: float, tolerance: float) -> str | None:
+    """None when a sole landing with its heel (ankle) at `ankle` rests fully on one tread;
+    otherwise why not (heel short of the tread, toe past its end, or not on a tread at all)."""
+    x, z = float(ankle[0]), float(ankle[1])
+    toe = x + foot_length
+    tread = terrain.tread_at(x)
+    top = terrain.max_height(x, toe)
+    if top > z + tolerance:
+        higher = terrain.tread_at(toe) if terrain.tread_at(toe).z >= top - tolerance else tread
+        return (f"swing foot landed with its heel short of the tread at z={higher.z:.4f} m "
+                f"(heel x={x:.4f} m, tread starts at x={higher.x_start:.4f} m): the sole rests on "
+                f"the stair edge")
+    if abs(z - tread.z) > tolerance:
+        return (f"swing foot touched down at z={z:.6f} m, not on the tread under it "
+                f"(z={tread.z:.4f} m)")
+    if toe > tread.x_end + tolerance:
+        return (f"swing foot landed with its toe past the tread's end (toe x={toe:.4f} m > "
+                f"tread end x={tread.x_end:.4f} m): the sole is not fully supported")
+    return None
+
+
+def impulse_violation(impulse, friction_coefficient: float, tolerance: float) -> str | None:
+    """None when the touchdown impulse (P_x, P_z) (N s) pushes into the ground inside the cone."""
+    px, pz = float(impulse[0]), float(impulse[1])
+    if not pz >= -tolerance:
+        return (f"touchdown impulse would have to pull on the ground: P_z = {pz:.4g} N.s < 0 "
+                f"(the foot would bounce off)")
+    if not abs(px) <= friction_coefficient * pz + tolerance:
+        return (f"touchdown impulse outside the friction cone: |P_x| = {abs(px):.4g} N.s > "
+                f"mu P_z = {friction_coefficient * pz:.4g} N.s (the foot would slip at impact)")
+    return None
