@@ -180,7 +180,7 @@ def figure_stick_diagram(run: Run, p: str, path: Path) -> Path | None:
     points = _biped_points(run, p)
     legs = _legs(run, p)
     x0, x1, z0, z1 = _extent(points)
-    x0, x1 = x0 - 0.3, x1 + FOOT_LENGTH_M + 0.3
+    x0, x1 = x0 - 0.3, x1 + FOOT_LENGTH_M + 0.8  # and some of the terrain ahead
     profile = _terrain(run, p, x0, x1)
     ground_low = min(z0, float(profile[:, 1].min())) - 0.15
     width = float(np.clip((x1 - x0) * 2.2 + 1.0, 6.0, 16.0))
@@ -213,8 +213,8 @@ def figure_stick_diagram(run: Run, p: str, path: Path) -> Path | None:
     stairs = run.parameters(p).get("stairs", "")
     title = "Stick diagram of the walk"
     if stairs:
-        title += f"  (stairs {stairs})"
-    axes.set_title(title, fontsize=10)
+        title += f"\nstairs (rise:run, m): {stairs}"
+    axes.set_title(title, fontsize=9)
     return _save(figure, path)
 
 
