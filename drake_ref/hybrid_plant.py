@@ -1,0 +1,627 @@
+"""The Drake-backed hybrid plant of the 5-link biped: a LeafSystem in the compass-gait pattern.
+
+Drake's `examples/compass_gait` is a LeafSystem whose constructor declares its state, ports and a
+witness function ("foot collision") that pairs a guard with a reset (the impact map and the leg
+swap), both named methods. `DrakeHybridBiped` follows it for the 5-link biped on stairs. Its
+dynamics come from a continuous MultibodyPlant of drake_ref/biped.sdf (the stance ankle pinned at
+the origin by its revolute joint), asked at every derivative evaluation for the mass matrix,
+C(q, v) v, the gravity forces and, in double support, the front ankle's Jacobian and bias
+acceleration. A MultibodyPlant cannot be re-rooted at run time, so the MultibodyPlant is not in
+the diagram: this system owns it with a scratch context, and relabels the legs itself.
+
+Phases and events (the same rules as the hand-derived backend, docs/plant.md):
+
+- single support: ``D theta_ddot + H theta_dot + G = B u + e_3 tau_torso``.
+- touchdown: witness ``touchdown_guard`` (the swing sole's clearance above the terrain, armed
+  once the swing ankle is ahead of the stance ankle) reaches zero from above; reset
+  ``touchdown_reset``: the landing must rest the sole on one tread, then the plastic impact (4)
+  with Drake's D and J (the stance ankle stays pinned), whose impulse must push into the ground
+  inside the friction cone; double support.
+- double support: both ankles pinned, the KKT system of (3); lam is the front foot's force.
+- lift-off: witness ``rear_normal_force`` (the ground's normal force on the rear foot) reaches
+  zero from above, reset ``lift_off_reset``; or ``lift_off_request`` at initialization (the
+  start of a macro step, ``lift_off_on_request``). Both call ``relabel``: theta and theta_dot
+  reversed, the stance ankle moves to the old front ankle, the other physical leg is in stance.
+- the assumptions of components/plant_checks.py: witness ``assumption_margin`` (the smallest
+  margin) reaches zero from above, reset ``fall_reset``: the state is held from then on.
+- at every segment start (initialization and after each reset): the margins are checked, and a
+  double support whose rear foot is already unloaded lifts off at once (``settle``).
+
+Joint torques are a zero-order hold: the initialization event (run by Simulator.Initialize() at
+each macro step's start) latches the ``joint_torques`` input into the mode; a lift-off by the
+normal force maps the held torques to the new labels (components.plant_backend.relabel_torques).
+
+Ports (vectors in the project's convention: absolute angles theta, SI units)::
+
+    input  joint_torques       (5)  u (N m), latched at initialization (labelling at that instant,
+                                    after a requested lift-off)
+    input  torso_torque        (1)  external torque on the torso (N m), a generalized force on theta3
+    input  lift_off_request    (1)  > 0.5: end double support at initialization
+    output state               (10) [theta (rad), theta_dot (rad/s)]
+    output stance_ankle_position (2) stance (rear) ankle (x, z) in the world (m)
+    output swing_ankle_position  (2) swing (front) ankle (x, z) in the world (m)
+    output ground_forces       (4)  ground's force on the stance foot (F_x, F_z) and on the
+                                    front foot (F_x, F_z) (N; the front one is 0 in single support)
+    output mode                (abstract) `HybridMode`
+
+State::
+
+    continuous  theta (5), theta_dot (5)  (Drake's q, v only inside the dynamics terms,
+                                           converted by drake_ref/coordinates.py)
+    discrete    stance_ankle (2): the stance ankle's world (x, z) (m)
+    abstract    mode: `HybridMode` (phase, stance leg, held torques, counters, fall, events)
+
+This module builds its model from biped.sdf and Drake; it imports the shared non-physics pieces
+(components.terrain, components.plant_checks, components.plant_backend's plain data), never the
+hand-derived model.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.multibody.plant import MultibodyPlant
+from pydrake.multibody.tree import JacobianWrtVariable, RotationalInertia, SpatialInertia
+from pydrake.systems.framework import (BasicVector, EventStatus, LeafSystem,
+                                       UnrestrictedUpdateEvent, WitnessFunctionDirection)
+
+from components.plant_backend import (DOUBLE_SUPPORT, SINGLE_SUPPORT, HybridEvent,
+                                      relabel_torques)
+from components.plant_checks import (CheckSettings, ContactSample, assumption_margins,
+                                     classify_landing, describe_violation, first_violation,
+                                     impulse_violation, min_margin)
+from components.terrain import Terrain
+from drake_ref import coordinates
+from drake_ref.reference import (LINK_NAMES, SWING_ANKLE_IN_SHANK, check_coordinate_order,
+                                 load_biped)
+
+NUM_LINKS = coordinates.NUM_LINKS
+_XZ = [0, 2]  # rows of a 3-vector in the x-z plane
+#: Downward acceleration (m/s^2) of a just-lifted foot beyond which a requested lift-off is a fall
+#: (the torques would press it into the ground); the hand backend's value.
+LIFT_OFF_ACCELERATION_TOLERANCE = 1e-9
+#: Phase changes at one instant beyond which the run is a numerical failure (chattering).
+MAX_EVENTS_AT_ONE_INSTANT = 4
+#: Named points of ContactSample.points other than the stance ankle: (body, point in body frame).
+_POINTS_IN_BODY = (
+    ("knee_stance", "stance_thigh", (0.0, 0.0, 0.0)),
+    ("hip", "torso", (0.0, 0.0, 0.0)),
+    ("head", "torso", (0.0, 0.0, 0.7)),
+    ("knee_swing", "swing_shank", (0.0, 0.0, 0.0)),
+    ("swing_ankle", "swing_shank", tuple(SWING_ANKLE_IN_SHANK)),
+)
+
+
+def _kkt_matrix(mass: np.ndarray, jacobian: np.ndarray) -> np.ndarray:
+    """[[D, -J^T], [J, 0]] (7x7) of double support."""
+    kkt = np.zeros((NUM_LINKS + 2, NUM_LINKS + 2))
+    kkt[:NUM_LINKS, :NUM_LINKS] = mass
+    kkt[:NUM_LINKS, NUM_LINKS:] = -jacobian.T
+    kkt[NUM_LINKS:, :NUM_LINKS] = jacobian
+    return kkt
+
+
+@dataclass(frozen=True)
+class HybridMode:
+    """The discrete part of the hybrid state (abstract state ``mode``).
+
+    ``phase``: SINGLE_SUPPORT (0) or DOUBLE_SUPPORT (1). ``stance_leg``: the physical leg (0 or 1)
+    in stance (the rear leg in double support); theta's links 1-2 belong to it. ``torques``: the
+    joint torques in force (N m, present labelling). ``step_count``, ``stairs_ascended``,
+    ``stairs_descended``: touchdowns. ``fallen``, ``fall_reason``: an assumption broke (the
+    state is held). ``events``: the `HybridEvent`s since the last initialization.
+    """
+
+    phase: int = SINGLE_SUPPORT
+    stance_leg: int = 0
+    torques: tuple[float, ...] = (0.0,) * NUM_LINKS
+    step_count: int = 0
+    stairs_ascended: int = 0
+    stairs_descended: int = 0
+    fallen: bool = False
+    fall_reason: str = ""
+    events: tuple[HybridEvent, ...] = ()
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    """Everything at one state (relative to the stance ankle unless said; m, m/s, N, rad/s^2)."""
+
+    theta_ddot: np.ndarray
+    stance_force: np.ndarray           # ground on the stance (rear) foot (F_x, F_z)
+    front_force: np.ndarray            # ground on the front foot (zeros in single support)
+    points: dict                       # knee_stance, hip, head, knee_swing, swing_ankle
+    swing_ankle_velocity: np.ndarray
+    swing_ankle_acceleration: np.ndarray
+    com: np.ndarray
+    com_velocity: np.ndarray
+
+
+@dataclass
+class _Working:
+    """A hybrid state being transformed by a reset (plain numpy values)."""
+
+    time: float
+    theta: np.ndarray
+    theta_dot: np.ndarray
+    stance_ankle: np.ndarray
+    mode: HybridMode
+    torso_torque: float = 0.0
+    new_events: list = field(default_factory=list)
+
+
+class DrakeHybridBiped(LeafSystem):
+    """The hybrid 5-link biped on a `Terrain`; see the module docstring for ports and state.
+
+    Parameters
+    ----------
+    terrain:
+        The stairs (components/terrain.py); flat ground by default.
+    checks:
+        Limits and tolerances of components/plant_checks.py (friction, hip height, foot length...).
+    link_masses_kg, link_inertias_kgm2:
+        Masses (kg) and inertias about each COM (kg m^2) of the five links in theta order; None
+        keeps biped.sdf's (Table 1). The geometry (lengths, COM positions) is always the file's.
+    gravity_mps2:
+        Magnitude of gravity (m/s^2), along -z.
+    """
+
+    def __init__(self, terrain: Terrain | None = None, checks: CheckSettings | None = None,
+                 link_masses_kg=None, link_inertias_kgm2=None, gravity_mps2: float = 9.81):
+        super().__init__()
+        self.terrain = terrain if terrain is not None else Terrain.flat()
+        self.checks = checks if checks is not None else CheckSettings()
+        self.foot_length = float(self.checks.foot_length)
+        self.gravity_mps2 = float(gravity_mps2)
+        self._build_multibody_plant(link_masses_kg, link_inertias_kgm2)
+
+        # -- state
+        self.DeclareContinuousState(NUM_LINKS, NUM_LINKS, 0)  # theta (as q), theta_dot (as v)
+        self._stance_index = self.DeclareDiscreteState(2)
+        self._mode_index = self.DeclareAbstractState(AbstractValue.Make(HybridMode()))
+
+        # -- inputs
+        self.joint_torques_port = self.DeclareVectorInputPort("joint_torques", NUM_LINKS)
+        self.torso_torque_port = self.DeclareVectorInputPort("torso_torque", 1)
+        self.lift_off_request_port = self.DeclareVectorInputPort("lift_off_request", 1)
+
+        # -- outputs
+        self.DeclareVectorOutputPort("state", 2 * NUM_LINKS, self._calc_state_output,
+                                     prerequisites_of_calc={self.xc_ticket()})
+        self.DeclareVectorOutputPort("stance_ankle_position", 2, self._calc_stance_ankle_output,
+                                     prerequisites_of_calc={self.xd_ticket()})
+        self.DeclareVectorOutputPort("swing_ankle_position", 2, self._calc_swing_ankle_output,
+                                     prerequisites_of_calc={self.xc_ticket(), self.xd_ticket()})
+        self.DeclareVectorOutputPort("ground_forces", 4, self._calc_ground_forces_output)
+        self.DeclareAbstractOutputPort("mode", lambda: AbstractValue.Make(HybridMode()),
+                                       self._calc_mode_output,
+                                       prerequisites_of_calc={self.xa_ticket()})
+
+        # -- events: each witness pairs a guard with a reset (named methods below)
+        self.touchdown_witness = self.MakeWitnessFunction(
+            "touchdown", WitnessFunctionDirection.kPositiveThenNonPositive,
+            self.touchdown_guard, UnrestrictedUpdateEvent(self.touchdown_reset))
+        self.lift_off_witness = self.MakeWitnessFunction(
+            "rear foot lift-off", WitnessFunctionDirection.kPositiveThenNonPositive,
+            self.rear_normal_force, UnrestrictedUpdateEvent(self.lift_off_reset))
+        self.assumption_witness = self.MakeWitnessFunction(
+            "assumption violated", WitnessFunctionDirection.kPositiveThenNonPositive,
+            self.assumption_margin, UnrestrictedUpdateEvent(self.fall_reset))
+        self.DeclareInitializationUnrestrictedUpdateEvent(self.lift_off_on_request)
+        self._cache_key = None
+        self._cache_value = None
+
+    # ---- the MultibodyPlant behind the dynamics -----------------------------------------------
+
+    def _build_multibody_plant(self, masses, inertias) -> None:
+        plant = MultibodyPlant(time_step=0.0)
+        load_biped(plant)
+        plant.mutable_gravity_field().set_gravity_vector([0.0, 0.0, -self.gravity_mps2])
+        plant.Finalize()
+        check_coordinate_order(plant)
+        self.multibody_plant = plant
+        self._scratch = plant.CreateDefaultContext()
+        self._world = plant.world_frame()
+        self._links = [plant.GetBodyByName(name) for name in LINK_NAMES]
+        for i, body in enumerate(self._links):
+            default = body.default_spatial_inertia()
+            mass = default.get_mass() if masses is None else float(masses[i])
+            com = default.get_com()
+            inertia = default.Shift(com).CalcRotationalInertia()  # about the COM
+            if inertias is not None:
+                value = float(inertias[i])
+                inertia = RotationalInertia(value, value, inertia.get_moments()[2])  # planar link
+            if not (mass > 0.0 and inertia.get_moments()[1] > 0.0):
+                raise ValueError(f"link {LINK_NAMES[i]}: mass and inertia must be > 0, got "
+                                 f"{mass!r} kg, {inertia.get_moments()[1]!r} kg m^2")
+            body.SetSpatialInertiaInBodyFrame(
+                self._scratch, SpatialInertia.MakeFromCentralInertia(mass, com, inertia))
+        self.total_mass = float(plant.CalcTotalMass(self._scratch))
+        self._swing_shank = plant.GetBodyByName("swing_shank").body_frame()
+        self._point_frames = [(name, plant.GetBodyByName(body).body_frame(), np.array(point))
+                              for name, body, point in _POINTS_IN_BODY]
+        #: B: generalized force on theta per unit joint torque (Drake's actuation matrix, = A^-T).
+        self.actuation_matrix = coordinates.force_to_theta(plant.MakeActuationMatrix())
+        #: Generalized force on theta per unit torque about +y on the torso (= e_3), from Drake.
+        torso_angular = plant.CalcJacobianAngularVelocity(
+            self._scratch, JacobianWrtVariable.kV, self._links[2].body_frame(), self._world,
+            self._world)
+        self.torso_torque_direction = coordinates.force_to_theta(torso_angular[1, :])
+        self._gravity_vector = np.array([0.0, -self.gravity_mps2])
+
+    def _load(self, theta, theta_dot) -> None:
+        """Write theta, theta_dot into the scratch context as Drake's q, v (the one conversion)."""
+        self.multibody_plant.SetPositionsAndVelocities(
+            self._scratch, np.concatenate([coordinates.q_from_theta(theta),
+                                           coordinates.q_from_theta(theta_dot)]))
+
+    # ---- Drake's dynamics terms, in theta coordinates (scratch context loaded) ----------------
+
+    def _mass_and_bias(self) -> tuple[np.ndarray, np.ndarray]:
+        """(D, H theta_dot + G): mass matrix and left-hand-side bias plus gravity."""
+        plant, context = self.multibody_plant, self._scratch
+        mass = coordinates.matrix_to_theta(plant.CalcMassMatrix(context))
+        bias = coordinates.force_to_theta(plant.CalcBiasTerm(context)
+                                          - plant.CalcGravityGeneralizedForces(context))
+        return mass, bias
+
+    def _swing_jacobian_and_bias(self) -> tuple[np.ndarray, np.ndarray]:
+        """(J (2x5) on theta_dot, J_dot theta_dot (2,)) of the swing ankle."""
+        plant, context = self.multibody_plant, self._scratch
+        jacobian = plant.CalcJacobianTranslationalVelocity(
+            context, JacobianWrtVariable.kV, self._swing_shank, SWING_ANKLE_IN_SHANK,
+            self._world, self._world)[_XZ, :]
+        bias = plant.CalcBiasTranslationalAcceleration(
+            context, JacobianWrtVariable.kV, self._swing_shank, SWING_ANKLE_IN_SHANK,
+            self._world, self._world)[_XZ, 0]
+        return coordinates.jacobian_to_theta(jacobian), bias
+
+    def generalized_force(self, torques, torso_torque: float) -> np.ndarray:
+        """B u + e_3 tau_torso (N m on theta)."""
+        return (self.actuation_matrix @ np.asarray(torques, float)
+                + self.torso_torque_direction * float(torso_torque))
+
+    def acceleration(self, theta, theta_dot, torques, torso_torque, phase: int):
+        """(theta_ddot, lam, J, J_dot theta_dot) of the phase; lam = (F_x, F_z) on the front foot.
+
+        Single support: D theta_ddot = B u + e_3 tau - (H theta_dot + G). Double support:
+
+            [D  -J^T] [theta_ddot]   [B u + e_3 tau - H theta_dot - G]
+            [J   0  ] [lam       ] = [-J_dot theta_dot               ]
+        """
+        self._load(theta, theta_dot)
+        mass, bias = self._mass_and_bias()
+        jacobian, jdot_v = self._swing_jacobian_and_bias()
+        force = self.generalized_force(torques, torso_torque) - bias
+        if phase == SINGLE_SUPPORT:
+            return np.linalg.solve(mass, force), np.zeros(2), jacobian, jdot_v
+        solution = np.linalg.solve(_kkt_matrix(mass, jacobian), np.concatenate([force, -jdot_v]))
+        return solution[:NUM_LINKS], solution[NUM_LINKS:], jacobian, jdot_v
+
+    def impact_map(self, theta, theta_dot_minus) -> tuple[np.ndarray, np.ndarray]:
+        """Plastic impact of the swing ankle with the stance ankle still pinned (eq. 4):
+        theta_dot+ = theta_dot- - D^-1 J^T (J D^-1 J^T)^-1 J theta_dot-, Drake's D and J.
+        Returns (theta_dot_plus, impulse (x, z) of the ground on the front foot, N s)."""
+        theta_dot_minus = np.asarray(theta_dot_minus, float)
+        self._load(theta, theta_dot_minus)
+        mass, _ = self._mass_and_bias()
+        jacobian, _ = self._swing_jacobian_and_bias()
+        mass_inv_jt = np.linalg.solve(mass, jacobian.T)
+        impulse = -np.linalg.solve(jacobian @ mass_inv_jt, jacobian @ theta_dot_minus)
+        return theta_dot_minus + mass_inv_jt @ impulse, impulse
+
+    def swing_ankle_offset(self, theta) -> np.ndarray:
+        """The swing ankle's (x, z) relative to the stance ankle (m)."""
+        self._load(theta, np.zeros(NUM_LINKS))
+        return self.multibody_plant.CalcPointsPositions(
+            self._scratch, self._swing_shank, SWING_ANKLE_IN_SHANK, self._world)[_XZ, 0].copy()
+
+    def kinetic_energy(self, theta, theta_dot) -> float:
+        """Kinetic energy (J), CalcKineticEnergy."""
+        self._load(theta, theta_dot)
+        return float(self.multibody_plant.CalcKineticEnergy(self._scratch))
+
+    def evaluate(self, theta, theta_dot, torques, torso_torque, phase: int) -> Evaluation:
+        """Accelerations, ground forces, points and velocities at one state (cached for the last).
+
+        The stance foot's force is F = m_total (a_COM - g_vec) - lam, the ground's force on the
+        whole robot minus the front foot's share (lam = 0 in single support).
+        """
+        theta = np.asarray(theta, float)
+        theta_dot = np.asarray(theta_dot, float)
+        torques = np.asarray(torques, float)
+        key = (theta.tobytes(), theta_dot.tobytes(), torques.tobytes(), float(torso_torque), phase)
+        if key == self._cache_key:
+            return self._cache_value
+        theta_ddot, lam, jacobian, jdot_v = self.acceleration(theta, theta_dot, torques,
+                                                              torso_torque, phase)
+        plant, context = self.multibody_plant, self._scratch
+        com_jacobian = coordinates.jacobian_to_theta(
+            plant.CalcJacobianCenterOfMassTranslationalVelocity(
+                context, JacobianWrtVariable.kV, self._world, self._world)[_XZ, :])
+        com_bias = plant.CalcBiasCenterOfMassTranslationalAcceleration(
+            context, JacobianWrtVariable.kV, self._world, self._world)[_XZ]
+        com_acceleration = com_jacobian @ theta_ddot + com_bias
+        points = {name: plant.CalcPointsPositions(context, frame, point, self._world)[_XZ, 0].copy()
+                  for name, frame, point in self._point_frames}
+        value = Evaluation(
+            theta_ddot=theta_ddot,
+            stance_force=self.total_mass * (com_acceleration - self._gravity_vector) - lam,
+            front_force=lam,
+            points=points,
+            swing_ankle_velocity=jacobian @ theta_dot,
+            swing_ankle_acceleration=jacobian @ theta_ddot + jdot_v,
+            com=plant.CalcCenterOfMassPositionInWorld(context)[_XZ].copy(),
+            com_velocity=com_jacobian @ theta_dot)
+        self._cache_key, self._cache_value = key, value
+        return value
+
+    def contact_sample(self, time, theta, theta_dot, stance_ankle, mode: HybridMode,
+                       torso_torque: float) -> tuple[ContactSample, Evaluation]:
+        """The world-frame `ContactSample` of components/plant_checks.py, and the evaluation."""
+        value = self.evaluate(theta, theta_dot, mode.torques, torso_torque, mode.phase)
+        ax, az = float(stance_ankle[0]), float(stance_ankle[1])
+        points = {"stance_ankle": (ax, az)}
+        for name, offset in value.points.items():
+            points[name] = (ax + float(offset[0]), az + float(offset[1]))
+        sample = ContactSample(
+            t=float(time), phase=mode.phase, points=points,
+            stance_force=(float(value.stance_force[0]), float(value.stance_force[1])),
+            front_force=(float(value.front_force[0]), float(value.front_force[1])),
+            stance_ankle_torque=float(mode.torques[0]),
+            stance_tread_z=self.terrain.tread_at(ax).z)
+        return sample, value
+
+    # ---- context accessors --------------------------------------------------------------------
+
+    def get_mode(self, context) -> HybridMode:
+        return context.get_abstract_state(self._mode_index).get_value()
+
+    def set_mode(self, context, mode: HybridMode) -> None:
+        context.SetAbstractState(self._mode_index, mode)
+
+    def get_stance_ankle(self, context) -> np.ndarray:
+        return context.get_discrete_state(self._stance_index).CopyToVector()
+
+    def _torso_torque(self, context) -> float:
+        return float(self.torso_torque_port.Eval(context)[0])
+
+    def _read(self, context) -> _Working:
+        x = context.get_continuous_state_vector().CopyToVector()
+        return _Working(context.get_time(), x[:NUM_LINKS], x[NUM_LINKS:],
+                        self.get_stance_ankle(context), self.get_mode(context),
+                        self._torso_torque(context))
+
+    def _write(self, state, working: _Working) -> None:
+        """Write a transformed hybrid state into the State of an unrestricted update."""
+        state.get_mutable_continuous_state().SetFromVector(
+            np.concatenate([working.theta, working.theta_dot]))
+        state.get_mutable_discrete_state(self._stance_index).SetFromVector(working.stance_ankle)
+        mode = replace(working.mode, events=working.mode.events + tuple(working.new_events))
+        state.get_mutable_abstract_state(self._mode_index).set_value(mode)
+
+    def set_hybrid_state(self, context, time: float, theta, theta_dot, stance_ankle,
+                         mode: HybridMode) -> None:
+        """Write a whole hybrid state into ``context`` (an initial or a restored state)."""
+        context.SetTime(float(time))
+        context.SetContinuousState(np.concatenate([np.asarray(theta, float),
+                                                   np.asarray(theta_dot, float)]))
+        context.SetDiscreteState(self._stance_index, np.asarray(stance_ankle, float))
+        context.SetAbstractState(self._mode_index, mode)
+
+    def sample_at(self, context) -> tuple[ContactSample, Evaluation]:
+        """The `ContactSample` and `Evaluation` at the context's state."""
+        w = self._read(context)
+        return self.contact_sample(w.time, w.theta, w.theta_dot, w.stance_ankle, w.mode,
+                                   w.torso_torque)
+
+    # ---- the guards (witness functions) -------------------------------------------------------
+
+    def touchdown_guard(self, context) -> float:
+        """The swing sole's clearance above the terrain (m), armed once the swing ankle is ahead
+        of the stance ankle (+1 before): ``z_ankle - max height under [x_ankle, x_ankle + w]``.
+        Single support."""
+        theta = context.get_continuous_state_vector().CopyToVector()[:NUM_LINKS]
+        stance = self.get_stance_ankle(context)
+        ankle = stance + self.swing_ankle_offset(theta)
+        if ankle[0] <= stance[0]:
+            return 1.0
+        return float(ankle[1] - self.terrain.max_height(ankle[0], ankle[0] + self.foot_length))
+
+    def rear_normal_force(self, context) -> float:
+        """The ground's normal force on the rear (stance) foot in double support (N)."""
+        sample, _ = self.sample_at(context)
+        return float(sample.stance_force[1])
+
+    def assumption_margin(self, context) -> float:
+        """The smallest margin of components/plant_checks.assumption_margins (>= 0 while every
+        assumption holds)."""
+        sample, _ = self.sample_at(context)
+        return float(min_margin(assumption_margins(sample, self.terrain, self.checks)))
+
+    def DoGetWitnessFunctions(self, context):
+        mode = self.get_mode(context)
+        if mode.fallen:
+            return []
+        if mode.phase == SINGLE_SUPPORT:
+            return [self.touchdown_witness, self.assumption_witness]
+        return [self.lift_off_witness, self.assumption_witness]
+
+    # ---- the resets (unrestricted updates) ----------------------------------------------------
+
+    def touchdown_reset(self, context, event, state) -> None:
+        """Landing checks, plastic impact (4) from Drake's D and J, double support; then the
+        segment-start checks."""
+        working = self._read(context)
+        self._touchdown(working)
+        self.settle(working)
+        self._write(state, working)
+
+    def lift_off_reset(self, context, event, state) -> None:
+        """The rear foot's normal force reached zero: relabel (the held torques too)."""
+        working = self._read(context)
+        self.relabel(working, keep_torques=False)
+        working.new_events.append(HybridEvent(
+            working.time, "lift_off_force",
+            f"rear normal force reached zero; stance foot now at x={working.stance_ankle[0]:.4f} m"))
+        self.settle(working)
+        self._write(state, working)
+
+    def fall_reset(self, context, event, state) -> None:
+        """An assumption broke: record why; the state is held from now on."""
+        working = self._read(context)
+        sample, _ = self.contact_sample(working.time, working.theta, working.theta_dot,
+                                        working.stance_ankle, working.mode, working.torso_torque)
+        margins = assumption_margins(sample, self.terrain, self.checks)
+        name = first_violation(margins) or min(margins, key=margins.get)
+        self._fall(working, describe_violation(name, sample, self.terrain, self.checks))
+        self._write(state, working)
+
+    def lift_off_on_request(self, context, state):
+        """Initialization (a macro step's start): latch the joint torques, clear the event log,
+        lift off if requested in double support, and run the segment-start checks."""
+        working = self._read(context)
+        mode = working.mode
+        working.mode = replace(mode, events=())
+        if mode.fallen:
+            self._write(state, working)
+            return EventStatus.Succeeded()
+        torques = tuple(float(v) for v in self.joint_torques_port.Eval(context))
+        working.mode = replace(working.mode, torques=torques)
+        if mode.phase == DOUBLE_SUPPORT and self.lift_off_request_port.Eval(context)[0] > 0.5:
+            self.relabel(working, keep_torques=True)
+            working.new_events.append(HybridEvent(
+                working.time, "lift_off_request",
+                f"stance foot now at x={working.stance_ankle[0]:.4f} m"))
+            self._check_requested_lift_off(working)
+        self.settle(working)
+        self._write(state, working)
+        return EventStatus.Succeeded()
+
+    # ---- discrete transitions on a working state ----------------------------------------------
+
+    def _fall(self, working: _Working, reason: str) -> None:
+        working.new_events.append(HybridEvent(working.time, "fall", reason))
+        working.mode = replace(working.mode, fallen=True, fall_reason=reason)
+
+    def _touchdown(self, working: _Working) -> None:
+        theta, mode = working.theta, working.mode
+        ax, az = working.stance_ankle
+        offset = self.swing_ankle_offset(theta)
+        ankle = (ax + float(offset[0]), az + float(offset[1]))
+        w = self.foot_length
+        clearance = self.terrain.segment_clearance(ankle, (ankle[0] + w, ankle[1]))
+        if clearance < -self.checks.contact_tolerance:
+            sample, _ = self.contact_sample(working.time, theta, working.theta_dot,
+                                            working.stance_ankle, mode, working.torso_torque)
+            self._fall(working, describe_violation("swing foot", sample, self.terrain, self.checks))
+            return
+        reason = classify_landing(self.terrain, ankle, w, self.checks.contact_tolerance)
+        if reason is not None:
+            self._fall(working, f"{reason} at t={working.time:.4f} s")
+            return
+        theta_dot_plus, impulse = self.impact_map(theta, working.theta_dot)
+        reason = impulse_violation(impulse, self.checks.friction_coefficient,
+                                   self.checks.impulse_tolerance)
+        if reason is not None:
+            self._fall(working, f"{reason} at x={ankle[0]:.4f} m, t={working.time:.4f} s")
+            return
+        new_z = self.terrain.tread_at(ankle[0]).z
+        old_z = self.terrain.tread_at(ax).z
+        working.new_events.append(HybridEvent(
+            working.time, "touchdown", f"swing foot at x={ankle[0]:.4f} m on the tread at "
+            f"z={new_z:.4f} m, impulse ({impulse[0]:.4g}, {impulse[1]:.4g}) N.s"))
+        working.theta_dot = theta_dot_plus
+        working.mode = replace(
+            mode, phase=DOUBLE_SUPPORT, step_count=mode.step_count + 1,
+            stairs_ascended=mode.stairs_ascended + (1 if new_z > old_z + 1e-9 else 0),
+            stairs_descended=mode.stairs_descended + (1 if new_z < old_z - 1e-9 else 0))
+
+    def relabel(self, working: _Working, keep_torques: bool) -> None:
+        """End of double support: theta, theta_dot reversed (docs/conventions.md), the stance
+        ankle moves to the old front ankle (on its tread), the other physical leg is in stance;
+        the held torques are mapped to the new labels unless ``keep_torques``."""
+        offset = self.swing_ankle_offset(working.theta)
+        front_x = float(working.stance_ankle[0] + offset[0])
+        working.stance_ankle = np.array([front_x, self.terrain.tread_at(front_x).z])
+        working.theta = working.theta[::-1].copy()
+        working.theta_dot = working.theta_dot[::-1].copy()
+        mode = working.mode
+        torques = mode.torques if keep_torques else relabel_torques(mode.torques)
+        working.mode = replace(mode, phase=SINGLE_SUPPORT, stance_leg=1 - mode.stance_leg,
+                               torques=tuple(torques))
+
+    def _check_requested_lift_off(self, working: _Working) -> None:
+        """A requested lift-off must not press the lifted foot into the ground."""
+        value = self.evaluate(working.theta, working.theta_dot, working.mode.torques,
+                              working.torso_torque, SINGLE_SUPPORT)
+        az = float(value.swing_ankle_acceleration[1])
+        if az < -LIFT_OFF_ACCELERATION_TOLERANCE:
+            self._fall(working, f"lift-off requested at t={working.time:.4f} s but the torques press "
+                       f"the rear foot into the ground (its vertical acceleration would be "
+                       f"{az:.4g} m/s^2 < 0)")
+
+    def settle(self, working: _Working) -> None:
+        """The checks at a segment's start: a finite state, a double support whose rear foot is
+        unloaded lifts off at once, every assumption's margin (a violation is a fall)."""
+        for _ in range(MAX_EVENTS_AT_ONE_INSTANT + 1):
+            if working.mode.fallen:
+                return
+            if not (np.all(np.isfinite(working.theta)) and np.all(np.isfinite(working.theta_dot))):
+                self._fall(working, f"numerical failure: the state is not finite at "
+                           f"t={working.time:.4f} s")
+                return
+            sample, _ = self.contact_sample(working.time, working.theta, working.theta_dot,
+                                            working.stance_ankle, working.mode,
+                                            working.torso_torque)
+            if working.mode.phase == DOUBLE_SUPPORT and sample.stance_force[1] <= 0.0:
+                self.relabel(working, keep_torques=False)
+                working.new_events.append(HybridEvent(
+                    working.time, "lift_off_force", "rear foot unloaded at the start of double support"))
+                continue
+            name = first_violation(assumption_margins(sample, self.terrain, self.checks))
+            if name is not None:
+                self._fall(working, describe_violation(name, sample, self.terrain, self.checks))
+            return
+        self._fall(working, f"numerical failure: phase chattering at t={working.time:.4f} s")
+
+    # ---- dynamics -----------------------------------------------------------------------------
+
+    def DoCalcTimeDerivatives(self, context, derivatives) -> None:
+        x = context.get_continuous_state_vector().CopyToVector()
+        mode = self.get_mode(context)
+        if mode.fallen:
+            derivatives.get_mutable_vector().SetFromVector(np.zeros(2 * NUM_LINKS))
+            return
+        theta, theta_dot = x[:NUM_LINKS], x[NUM_LINKS:]
+        self._load(theta, theta_dot)
+        mass, bias = self._mass_and_bias()
+        force = self.generalized_force(mode.torques, self._torso_torque(context)) - bias
+        if mode.phase == SINGLE_SUPPORT:
+            theta_ddot = np.linalg.solve(mass, force)
+        else:
+            jacobian, jdot_v = self._swing_jacobian_and_bias()
+            theta_ddot = np.linalg.solve(_kkt_matrix(mass, jacobian),
+                                         np.concatenate([force, -jdot_v]))[:NUM_LINKS]
+        derivatives.get_mutable_vector().SetFromVector(np.concatenate([theta_dot, theta_ddot]))
+
+    # ---- outputs ------------------------------------------------------------------------------
+
+    def _calc_state_output(self, context, output: BasicVector) -> None:
+        output.SetFromVector(context.get_continuous_state_vector().CopyToVector())
+
+    def _calc_stance_ankle_output(self, context, output: BasicVector) -> None:
+        output.SetFromVector(self.get_stance_ankle(context))
+
+    def _calc_swing_ankle_output(self, context, output: BasicVector) -> None:
+        theta = context.get_continuous_state_vector().CopyToVector()[:NUM_LINKS]
+        output.SetFromVector(self.get_stance_ankle(context) + self.swing_ankle_offset(theta))
+
+    def _calc_ground_forces_output(self, context, output: BasicVector) -> None:
+        sample, _ = self.sample_at(context)
+        output.SetFromVector(np.array([*sample.stance_force, *sample.front_force]))
+
+    def _calc_mode_output(self, context, output) -> None:
+        output.set_value(self.get_mode(context))
