@@ -16,7 +16,8 @@ from typing import Any, Mapping
 
 from components.component import ComponentError, Port, check_value, suggest
 from cosim.clock import TimeError, format_seconds, to_ticks
-from cosim.config import (ALGORITHMS, ConnectionConfig, Override, SystemConfig, load_config)
+from cosim.config import (ALGORITHMS, ConnectionConfig, Override, SystemConfig, load_config,
+                          parse_override)
 from cosim.issues import ConfigError, Issue
 from cosim.sources import ComponentSource, SourceError, resolve
 
@@ -140,7 +141,6 @@ def load_system(source: "str | Path | Mapping[str, Any] | SystemConfig",
 
 
 def _as_overrides(overrides) -> tuple[Override, ...]:
-    from cosim.config import parse_override
     if isinstance(overrides, Mapping):
         result = []
         for key, value in overrides.items():
@@ -484,8 +484,20 @@ def check_system(config: SystemConfig, issues: list[Issue] | None = None) -> Sys
         ports = port_tables[override.instance]
         if ports is None:
             continue
-        checker.value(override.instance, ports, override.parameter, override.value, "parameter",
+        value = override.value
+        port = ports.get(override.parameter)
+        if (port is not None and port.type == "String" and not isinstance(value, str)
+                and override.raw is not None):
+            value = override.raw  # --set plant.stairs=0 means the string "0"
+        checker.value(override.instance, ports, override.parameter, value, "parameter",
                       where, parameters[override.instance])
+
+    for name, values in parameters.items():
+        check = getattr(sources[name], "check_parameters", None)
+        reason = check(name, values) if check is not None else None
+        if reason:
+            checker.error(f'instance "{name}": parameters refused by {config.instances[name].component}: '
+                          f"{reason}", instance=name, where=f"instances.{name}.parameters")
 
     links = checker.links(port_tables)
     drivers: dict[tuple[str, str], list[str]] = {}

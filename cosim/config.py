@@ -91,6 +91,7 @@ class Override:
     parameter: str
     value: Any
     text: str
+    raw: str | None = None   # the VALUE text as typed (a String parameter takes it as it is)
 
 
 @dataclass(frozen=True)
@@ -305,7 +306,7 @@ def parse_override(text: str) -> Override:
     if not sep or not dot or not instance or not parameter:
         raise ValueError(f'--set "{text}" must read INSTANCE.PARAMETER=VALUE '
                          f'(e.g. plant.initial_theta[2]=0.1)')
-    return Override(instance, parameter.strip(), parse_value(value.strip()), text)
+    return Override(instance, parameter.strip(), parse_value(value.strip()), text, value.strip())
 
 
 def load_config(source: "str | Path | Mapping[str, Any] | SystemConfig",

@@ -24,7 +24,7 @@ import json
 import math
 import re
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -108,6 +108,12 @@ def _shade_double_support(axes, run: Run, p: str) -> None:
             end = i if not flag else i
             axes.axvspan(t[start], t[end], **DSP_SHADE)
             start = None
+
+
+def _time_axis(axes, t: np.ndarray) -> None:
+    """Time limits of a figure's axes (left automatic for a run of a single row)."""
+    if len(t) > 1 and t[-1] > t[0]:
+        axes.set_xlim(t[0], t[-1])
 
 
 def _dsp_legend_handle():
@@ -273,7 +279,7 @@ def figure_cop(run: Run, p: str, path: Path) -> Path | None:
                         f"(>= 0 at {inside:.1f} % of the samples)", fontsize=9)
         lower.set_ylim(min(-1.0, float(margin.min()) * 100 - 0.5),
                        max(FOOT_LENGTH_M * 50.0 + 1.0, float(margin.max()) * 100 + 1))
-    axes[0].set_xlim(t[0], t[-1])
+    _time_axis(axes[0], t)
     axes[-1].set_xlabel("time (s)")
     return _save(figure, path)
 
@@ -309,7 +315,7 @@ def figure_tips(run: Run, p: str, axis: str, path: Path) -> Path | None:
         if run.has(f"{p}.phase"):
             handles.append(_dsp_legend_handle())
         axes.legend(handles=handles, fontsize=8, loc="upper left", frameon=False, ncols=3)
-        axes.set_xlim(t[0], t[-1])
+        _time_axis(axes, t)
     top.tick_params(labelbottom=False)
     bottom.set_xlabel("time (s)")
     return _save(figure, path)
@@ -341,7 +347,7 @@ def figure_torques(run: Run, p: str, path: Path) -> Path | None:
         axes.set_ylim(-limit, limit)
         axes.set_ylabel(f"u{i + 1} (N m)")
         axes.text(0.005, 0.92, joints[i], transform=axes.transAxes, fontsize=8, va="top")
-        axes.set_xlim(t[0], t[-1])
+        _time_axis(axes, t)
     axes_list[0].set_title(f"Joint torques ({owner}.u; dashed: the +-{TORQUE_LIMIT_NM:.0f} N m "
                            "limits)", fontsize=10)
     axes_list[-1].set_xlabel("time (s)")
@@ -364,7 +370,7 @@ def figure_com_velocity(run: Run, p: str, path: Path) -> Path | None:
     if run.has(f"{p}.phase"):
         handles.append(_dsp_legend_handle())
     axes.legend(handles=handles, fontsize=8, loc="upper left", frameon=False, ncols=3)
-    axes.set_xlim(t[0], t[-1])
+    _time_axis(axes, t)
     low, high = min(0.0, float(vx.min())), max(0.0, float(vx.max()))
     axes.set_ylim(low - 0.05 * (high - low + 1e-9), high + 0.3 * (high - low + 1e-9))
     axes.set_xlabel("time (s)")
@@ -422,7 +428,7 @@ def figure_joint_angles(run: Run, p: str, path: Path) -> Path | None:
             axes.axhline(bound, color="tab:red", lw=0.8, ls="--")
         axes.set_ylabel(f"theta{i + 1} (deg)")
         axes.text(0.005, 0.92, links[i], transform=axes.transAxes, fontsize=8, va="top")
-        axes.set_xlim(t[0], t[-1])
+        _time_axis(axes, t)
     axes_list[0].set_title("Absolute link angles (dashed: Table 2's limits, this project's "
                            "convention)", fontsize=10)
     axes_list[-1].set_xlabel("time (s)")
@@ -537,7 +543,7 @@ def figure_timeseries(run: Run, instance: str, directory: Path, per_figure: int 
             if len(columns) > 1:
                 axes.legend(fontsize=7, frameon=False, loc="upper left", bbox_to_anchor=(1.0, 1.0))
             axes.grid(alpha=0.3)
-            axes.set_xlim(t[0], t[-1])
+            _time_axis(axes, t)
         axes_list[0].set_title(f"Recorded ports of {instance}", fontsize=10)
         axes_list[-1].set_xlabel("time (s)")
         suffix = f"_{number + 1}" if len(groups) > per_figure else ""

@@ -13,10 +13,11 @@ import inspect
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any
 from xml.etree import ElementTree
 
-from components.component import Component, Port, suggest
+from components.component import Component, ComponentError, Port, suggest
 
 
 class SourceError(Exception):
@@ -41,6 +42,21 @@ class PythonSource:
 
     def instantiate(self, name: str) -> Component:
         return self.cls(name)
+
+    def check_parameters(self, name: str, values: dict[str, Any]) -> str | None:
+        """Why the parameters dataclass refuses `values` (its own __post_init__ checks), or None.
+
+        Builds only the frozen dataclass, with the base class's own assembly of flat port values
+        (`Component._build_parameters`), never the component.
+        """
+        stand_in = SimpleNamespace(Parameters=self.cls.Parameters, name=name)
+        try:
+            Component._build_parameters(stand_in, values)
+        except ComponentError as error:
+            return str(error).removeprefix(f"{name}: ")
+        except Exception as error:  # noqa: BLE001 - reported as a config issue
+            return f"{type(error).__name__}: {error}"
+        return None
 
 
 @dataclass(frozen=True)

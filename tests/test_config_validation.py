@@ -366,6 +366,29 @@ def test_override_values_are_toml_literals_else_strings():
         parse_override("mass=2")
 
 
+def test_a_string_parameter_takes_the_typed_text(tmp_path):
+    text = BASE.replace('component = "components.examples:PDController"',
+                        'component = "components.examples:PDController"\n'
+                        '[instances.faulty]\ncomponent = "components.examples:Faulty"')
+    system = load_system(write(tmp_path, text), overrides=["faulty.failure=nan"])
+    assert system.instances["faulty"].parameters == {"failure": "nan"}
+    # a TOML literal of another type is kept as typed for a String parameter
+    errors = errors_of(write(tmp_path, text, "b.toml"), overrides=["faulty.failure=1.5",
+                                                                    "faulty.fail_at=soon"])
+    messages = [e.message for e in errors]
+    assert len(errors) == 2, messages
+    assert 'parameter "fail_at" needs a real number' in messages[0]
+    assert "failure must be" in messages[1] and "'1.5'" in messages[1]  # "1.5" reached the dataclass
+
+
+def test_the_parameters_dataclass_own_checks_run_at_validation(tmp_path):
+    text = BASE + '[instances.faulty]\ncomponent = "components.examples:Faulty"\n' \
+                  'parameters = { failure = "explode" }\n'
+    issue = only_error(write(tmp_path, text))
+    assert issue.instance == "faulty"
+    assert 'parameters refused by components.examples:Faulty: failure must be "error"' in issue.message
+
+
 def test_a_toml_syntax_error_names_the_file(tmp_path):
     path = write(tmp_path, "stop_time = = 1\n")
     with pytest.raises(ConfigError) as caught:

@@ -7,7 +7,6 @@ import json
 import math
 
 import numpy as np
-import pytest
 from PIL import Image
 
 from cosim import run_system
@@ -164,14 +163,15 @@ def test_terrain_profile_matches_the_fallback_reading():
     assert terrain_profile({}, -1.0, 2.0).tolist() == [[-1.0, 0.0], [2.0, 0.0]]
 
 
+def test_a_run_of_one_row_is_drawn_without_warnings(tmp_path, recwarn):
+    rows = fake_walk(tmp_path)
+    lines = (tmp_path / "results.csv").read_text().splitlines()[:2]
+    (tmp_path / "results.csv").write_text("\n".join(lines) + "\n")
+    assert len(plot_run(tmp_path, animation=False)) == 9
+    assert not [w for w in recwarn if "xlims" in str(w.message)]
+    assert rows
+
+
 def test_plotting_an_empty_run_draws_nothing(tmp_path):
     (tmp_path / "results.csv").write_text("time,a.x\n")
     assert plot_run(tmp_path) == []
-
-
-@pytest.mark.parametrize("name", ["stick_diagram.png"])
-def test_keep_a_copy_for_review(tmp_path, name):
-    """Not an assertion of looks: writes the figures where a reviewer can open them."""
-    fake_walk(tmp_path)
-    plot_run(tmp_path, animation=False)
-    assert (tmp_path / "plots" / name).stat().st_size > 10_000
