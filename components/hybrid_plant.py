@@ -129,6 +129,7 @@ class HandDerivedBackend:
             for f in table.values():
                 f.set(3, self.model.p)
         self._state: HybridState | None = None
+        self.last_impact = None
         self._torso_torque = 0.0
         self._segment_stance = (0.0, 0.0)
         self._stance_tread_z = 0.0
@@ -356,6 +357,8 @@ class HandDerivedBackend:
             return self._fall(s, f"{reason} at t={s.time:.4f} s", report)
         theta = np.array(s.theta)
         theta_dot_plus, impulse = self.model.impact_map(theta, np.array(s.theta_dot))
+        #: the last impact, for diagnostics and tests: (time, theta, theta_dot-, theta_dot+, impulse)
+        self.last_impact = (s.time, theta, np.array(s.theta_dot), theta_dot_plus, impulse)
         reason = impulse_violation(impulse, self.checks.friction_coefficient,
                                    self.checks.impulse_tolerance)
         if reason is not None:

@@ -46,18 +46,20 @@ def _knee_forward(ankle, hip, shank: float, thigh: float) -> np.ndarray:
 
 
 def standing_posture(feet_apart: float = 0.28, hip_x: float = 0.14, hip_z: float = 0.97,
-                     robot: RobotParameters | None = None) -> tuple[float, ...]:
-    """Absolute angles (rad) of a double-support posture: rear ankle at (0, 0), front ankle at
-    (feet_apart, 0), hip at (hip_x, hip_z), both knees bent forward, torso upright."""
+                     robot: RobotParameters | None = None, front_z: float = 0.0,
+                     torso: float = 0.0) -> tuple[float, ...]:
+    """Absolute angles (rad) of a posture with the stance ankle at (0, 0), the other ankle at
+    (feet_apart, front_z), the hip at (hip_x, hip_z), both knees bent forward and the torso at
+    `torso` rad (upright by default): with front_z = 0 a double-support posture."""
     robot = robot or RobotParameters()
     l1, l2, _, l4, l5 = robot.lengths_m
     hip = np.array([hip_x, hip_z])
     knee = _knee_forward((0.0, 0.0), hip, l1, l2)
-    front = np.array([feet_apart, 0.0])
+    front = np.array([feet_apart, front_z])
     knee_front = _knee_forward(front, hip, l5, l4)
     return (float(math.atan2(knee[0], knee[1])),
             float(math.atan2(hip[0] - knee[0], hip[1] - knee[1])),
-            0.0,
+            float(torso),
             float(math.atan2(hip[0] - knee_front[0], hip[1] - knee_front[1])),
             float(math.atan2(knee_front[0] - front[0], knee_front[1] - front[1])))
 
