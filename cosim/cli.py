@@ -12,6 +12,7 @@
 Exit status: 0 completed or stopped by a stop condition, 1 the run failed (an error inside a
 component; results.csv and summary.json are still written), 2 a usage or config error (every
 config problem is printed), 130 interrupted by Ctrl-C (results so far are written).
+SIGTERM ends a run as Ctrl-C does (status "interrupted", everything written, exit 130).
 Errors print one readable message; set BIPED_COSIM_DEBUG=1 to see the traceback as well.
 """
 
@@ -20,7 +21,9 @@ from __future__ import annotations
 import argparse
 import importlib
 import os
+import signal
 import sys
+import threading
 import traceback
 from pathlib import Path
 
@@ -178,10 +181,19 @@ COMMANDS = {
 }
 
 
+def _terminate_as_interrupt(signal_number, frame):
+    from cosim.run import SignalInterrupt
+    raise SignalInterrupt(signal.Signals(signal_number).name)
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     from cosim.issues import ConfigError
     from cosim.run import EngineNotAvailableError
+    previous = None
+    if threading.current_thread() is threading.main_thread():
+        # a `kill` ends a run like Ctrl-C does: summary.json written, components terminated
+        previous = signal.signal(signal.SIGTERM, _terminate_as_interrupt)
     try:
         return COMMANDS[args.command](args)
     except ConfigError as error:
@@ -198,6 +210,9 @@ def main(argv: list[str] | None = None) -> int:
             traceback.print_exc()
         print(f"biped-cosim: error: {type(error).__name__}: {error}", file=sys.stderr)
         return EXIT_FAILED
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":

@@ -70,6 +70,14 @@ class RunResult:
         return self
 
 
+class SignalInterrupt(KeyboardInterrupt):
+    """A termination signal (e.g. SIGTERM) turned into an interrupt by the command line."""
+
+    def __init__(self, signal_name: str):
+        super().__init__(signal_name)
+        self.signal_name = signal_name
+
+
 class RunInterrupted(KeyboardInterrupt):
     """Ctrl-C during a run; everything computed is on disk and `result` says what."""
 
@@ -159,9 +167,10 @@ def _execute(system: System, out: Path, engine: str, progress: bool | None,
                  "instance": failure.instance, "phase": failure.phase,
                  "time_s": to_seconds(master.tick),
                  "traceback": "".join(traceback.format_exception(failure.error))}
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as interrupt:
         status = "interrupted"
-        stop_reason = "interrupted (Ctrl-C)"
+        how = interrupt.signal_name if isinstance(interrupt, SignalInterrupt) else "Ctrl-C"
+        stop_reason = f"interrupted ({how})"
         interrupted_in = ".".join(master.current) if master.current else None
     except Exception as failure:  # noqa: BLE001 - a master or observer bug: still write it all
         error = {"type": type(failure).__name__, "message": f"{type(failure).__name__}: {failure}",

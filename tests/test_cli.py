@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import io
 import json
+import signal
 import subprocess
 import sys
+import time
 import types
 from pathlib import Path
 
@@ -148,6 +150,26 @@ def test_an_unexpected_error_is_one_line(tmp_path, capsys):
     status, _, err = run_cli(capsys, "run", OSCILLATOR, "--out", str(blocker / "sub"), "--no-plots")
     assert status == 1 and err.startswith("biped-cosim: error: ") and "Traceback" not in err
     assert len(err.strip().splitlines()) == 1
+
+
+def test_sigterm_ends_a_run_like_ctrl_c(tmp_path):
+    config = tmp_path / "long.toml"
+    config.write_text(Path(OSCILLATOR).read_text().replace("stop_time = 3.0", "stop_time = 3000.0"))
+    script = Path(sys.executable).parent / "biped-cosim"
+    process = subprocess.Popen([str(script), "run", str(config), "--out", str(tmp_path / "out"),
+                                "--no-plots"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                               text=True)
+    results = tmp_path / "out" / "results.csv"
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline and (not results.exists() or results.stat().st_size < 2000):
+        time.sleep(0.02)
+    process.send_signal(signal.SIGTERM)
+    _, err = process.communicate(timeout=30)
+    assert process.returncode == 130, err
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert summary["status"] == "interrupted" and summary["stop_reason"] == "interrupted (SIGTERM)"
+    rows = results.read_text().splitlines()
+    assert summary["steps_taken"] == len(rows) - 2  # header + the t0 row
 
 
 def test_the_console_script_is_installed():
