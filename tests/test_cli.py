@@ -16,7 +16,8 @@ import pytest
 from cosim.cli import main
 from cosim.progress import ProgressBar
 
-OSCILLATOR = "configs/examples/oscillator_pd.toml"
+EXAMPLES = Path(__file__).resolve().parents[1] / "configs" / "examples"
+OSCILLATOR = str(EXAMPLES / "oscillator_pd.toml")
 
 
 def run_cli(capsys, *argv):
@@ -67,7 +68,7 @@ def test_a_bad_config_prints_every_issue_and_no_traceback(tmp_path, capsys):
 
 
 def test_check_validates_without_running(capsys):
-    status, out, _ = run_cli(capsys, "check", "configs/examples/delay_chain.toml")
+    status, out, _ = run_cli(capsys, "check", str(EXAMPLES / "delay_chain.toml"))
     assert status == 0 and "valid (3 instances, 2 scalar connections, 10 steps of 0.03 s" in out
 
 

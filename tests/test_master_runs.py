@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 import zipfile
 
 import pytest
@@ -11,6 +12,9 @@ from components.component import Component
 from cosim import RunInterrupted, run_system
 from cosim.results import read_results
 from cosim.run import EngineNotAvailableError, SimulationError
+
+EXAMPLES = Path(__file__).resolve().parents[1] / "configs" / "examples"
+OSCILLATOR = str(EXAMPLES / "oscillator_pd.toml")
 
 
 def faulty_system(failure: str, fail_at: float = 0.09) -> dict:
@@ -45,7 +49,7 @@ def read_summary(out):
 
 
 def test_a_completed_run(tmp_path, terminated):
-    result = run_system("configs/examples/oscillator_pd.toml", tmp_path / "run")
+    result = run_system(OSCILLATOR, tmp_path / "run")
     assert result.status == "completed" and result.stop_reason is None
     summary = read_summary(tmp_path / "run")
     assert summary["status"] == "completed" and summary["steps_taken"] == 100
@@ -105,7 +109,7 @@ def test_ctrl_c_inside_a_component_leaves_everything_on_disk(tmp_path, terminate
 
 
 def test_a_stop_condition_ends_the_run_and_keeps_the_last_row(tmp_path):
-    config = "configs/examples/oscillator_pd.toml"
+    config = OSCILLATOR
     result = run_system(config, tmp_path, overrides=["plant.position_limit=0.2"])
     assert result.status == "stopped" and result.stop_reason == "the mass left its track"
     table = read_results(result.results_csv)
@@ -153,7 +157,7 @@ def test_an_fmu_instance_is_refused_at_instantiation_with_a_clear_error(tmp_path
 
 def test_libcosim_engine_is_not_available_yet(tmp_path):
     with pytest.raises(EngineNotAvailableError, match="not yet available"):
-        run_system("configs/examples/oscillator_pd.toml", tmp_path, engine="libcosim")
+        run_system(OSCILLATOR, tmp_path, engine="libcosim")
 
 
 def test_failing_summary_and_terminate_are_recorded_and_the_others_still_terminated(
@@ -189,7 +193,7 @@ def test_component_summaries_never_override_the_master_keys(tmp_path, monkeypatc
 
 
 def test_stop_time_and_overrides_from_code(tmp_path):
-    result = run_system("configs/examples/oscillator_pd.toml", tmp_path,
+    result = run_system(OSCILLATOR, tmp_path,
                         overrides={"controller.kp": 10.0}, stop_time=0.6)
     assert result.steps_taken == 20
     run = json.loads(result.run_json.read_text())

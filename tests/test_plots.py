@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+from pathlib import Path
 import math
 
 import numpy as np
@@ -16,6 +17,9 @@ from cosim.plots import plot_run
 STAIRS = "0.15:0.35,0.15:0.35,0.15:0.35,0:0.7,-0.15:0.35,-0.15:0.35"
 STEP = 0.03
 L1, L2 = 0.54, 0.5
+
+EXAMPLES = Path(__file__).resolve().parents[1] / "configs" / "examples"
+OSCILLATOR = str(EXAMPLES / "oscillator_pd.toml")
 
 
 def leg_angles(ankle, hip):
@@ -150,7 +154,7 @@ def test_figures_whose_columns_are_missing_are_skipped(tmp_path):
 
 
 def test_test_components_get_time_series(tmp_path):
-    result = run_system("configs/examples/oscillator_pd.toml", tmp_path, plots=True)
+    result = run_system(OSCILLATOR, tmp_path, plots=True)
     assert result.summary["plots"] == {"files": ["plots/timeseries_plant.png",
                                                  "plots/timeseries_controller.png"]}
     assert json.loads(result.summary_json.read_text())["plots"]["files"][0] == "plots/timeseries_plant.png"
