@@ -30,8 +30,8 @@ from components.plant_backend import (DOUBLE_SUPPORT, SINGLE_SUPPORT, HybridEven
                                       IntegrationSettings, PlantSnapshot, StepReport,
                                       relabel_torques)
 from components.plant_checks import (CheckSettings, ContactSample, assumption_margins,
-                                     classify_landing, describe_violation, first_violation,
-                                     impulse_violation, min_margin, zmp_margin)
+                                     classify_landing, describe_violation, impulse_violation,
+                                     min_margin, violated, zmp_margin)
 from components.robot import TORSO, RobotParameters
 from components.terrain import Terrain
 
@@ -242,9 +242,9 @@ class HandDerivedBackend:
         sample, margins = self._margins_at(s, s.time, x)
         if s.phase == DOUBLE_SUPPORT and sample.stance_force[1] <= 0.0:
             return s  # the caller lifts the rear foot off first
-        name = first_violation(margins)
-        if name is not None:
-            return self._fall(s, describe_violation(name, sample, self.terrain, self.checks), report)
+        names = violated(margins)
+        if names:
+            return self._fall(s, self._reason(names, sample), report)
         return s
 
     def _rear_normal_force(self, s: HybridState, torso_torque) -> float:
@@ -308,9 +308,8 @@ class HandDerivedBackend:
             return s_end.evolve(time=t_end)
         if len(solution.t_events[1]):
             sample, margins = self._margins_at(s, t_last, x_last)
-            name = first_violation(margins) or min(margins, key=margins.get)
-            reason = describe_violation(name, sample, terrain, self.checks)
-            return self._fall(s_end, reason, report)
+            names = violated(margins) or [min(margins, key=margins.get)]
+            return self._fall(s_end, self._reason(names, sample), report)
         if phase == SINGLE_SUPPORT:
             return self._touchdown(s_end, report)
         s_new = self._lift_off(s_end, keep_torques=False)
@@ -329,6 +328,12 @@ class HandDerivedBackend:
             report.points_checked += 1
 
     # -- discrete transitions --------------------------------------------------------------------
+    def _reason(self, names, sample) -> str:
+        reason = describe_violation(names[0], sample, self.terrain, self.checks)
+        if len(names) > 1:
+            reason += f" (also violated: {', '.join(names[1:])})"
+        return reason
+
     def _fall(self, s: HybridState, reason: str, report: StepReport) -> HybridState:
         report.events.append(HybridEvent(s.time, "fall", reason))
         return s.evolve(fallen=True, fall_reason=reason)

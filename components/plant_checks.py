@@ -129,15 +129,24 @@ def assumption_margins(sample: ContactSample, terrain: Terrain,
     return margins
 
 
+#: When several assumptions fail at the same instant, the reason names them in this order (the
+#: loss of a contact explains its slip and tipping, a slip explains a tipping, and so on).
+PRIORITY = ("stance_normal", "front_normal", "stance_friction", "front_friction", "stance_heel",
+            "stance_toe", "swing foot", "swing shank", "swing thigh", "stance shank", "stance thigh",
+            "torso (hip to head)", "hip_height")
+
+
+def violated(margins: dict[str, float]) -> list[str]:
+    """Names of the violated margins (< 0 or nan), most fundamental first (`PRIORITY`)."""
+    bad = [name for name, value in margins.items() if not value >= 0.0]
+    order = {name: i for i, name in enumerate(PRIORITY)}
+    return sorted(bad, key=lambda name: order.get(name, len(order)))
+
+
 def first_violation(margins: dict[str, float]) -> str | None:
-    """The name of the most violated margin, or None when all hold (nan counts as violated)."""
-    worst, worst_value = None, 0.0
-    for name, value in margins.items():
-        if not value >= worst_value:
-            if math.isnan(value):
-                return name
-            worst, worst_value = name, value
-    return worst
+    """The most fundamental violated margin (see `PRIORITY`), or None when all hold."""
+    bad = violated(margins)
+    return bad[0] if bad else None
 
 
 def min_margin(margins: dict[str, float]) -> float:
@@ -209,22 +218,30 @@ def _what_is_hit(terrain: Terrain, a, b) -> str:
 # -- touchdown ---------------------------------------------------------------------------------
 def classify_landing(terrain: Terrain, ankle, foot_length: float, tolerance: float) -> str | None:
     """None when a sole landing with its heel (ankle) at `ankle` rests fully on one tread;
-    otherwise why not (heel short of the tread, toe past its end, or not on a tread at all)."""
+    otherwise why not: the toe ran into a riser, the heel is short of the tread (the sole rests on
+    the stair edge), the toe is past the tread's end, or the sole is not on a tread at all."""
     x, z = float(ankle[0]), float(ankle[1])
     toe = x + foot_length
-    tread = terrain.tread_at(x)
-    top = terrain.max_height(x, toe)
+    heel_tread = terrain.tread_at(x)
+    top = terrain.max_height(x, toe + tolerance)
     if top > z + tolerance:
-        higher = terrain.tread_at(toe) if terrain.tread_at(toe).z >= top - tolerance else tread
-        return (f"swing foot landed with its heel short of the tread at z={higher.z:.4f} m "
-                f"(heel x={x:.4f} m, tread starts at x={higher.x_start:.4f} m): the sole rests on "
-                f"the stair edge")
-    if abs(z - tread.z) > tolerance:
+        for riser in terrain.riser_xs():
+            if x < riser <= toe + tolerance and terrain.height(riser) > z + tolerance:
+                return (f"swing foot's toe hit the riser at x={riser:.4f} m (the tread beyond it at "
+                        f"z={terrain.tread_at(riser).z:.4f} m is above the sole at z={z:.4f} m)")
+        return f"swing foot (sole at z={z:.4f} m, heel x={x:.4f} m) hit the terrain"
+    if abs(z - heel_tread.z) > tolerance:
+        if abs(top - z) <= tolerance:
+            higher = next(t for t in terrain.treads if abs(t.z - top) <= tolerance
+                          and t.x_start <= toe and t.x_end > x)
+            return (f"swing foot landed with its heel short of the tread at z={higher.z:.4f} m "
+                    f"(heel x={x:.4f} m, tread starts at x={higher.x_start:.4f} m): the sole rests "
+                    f"on the stair edge")
         return (f"swing foot touched down at z={z:.6f} m, not on the tread under it "
-                f"(z={tread.z:.4f} m)")
-    if toe > tread.x_end + tolerance:
+                f"(z={heel_tread.z:.4f} m)")
+    if toe > heel_tread.x_end + tolerance:
         return (f"swing foot landed with its toe past the tread's end (toe x={toe:.4f} m > "
-                f"tread end x={tread.x_end:.4f} m): the sole is not fully supported")
+                f"tread end x={heel_tread.x_end:.4f} m): the sole is not fully supported")
     return None
 
 
