@@ -7,10 +7,11 @@ hand-derived backend. One `advance(t0, h, ...)`:
 
 1. sets the context's time to t0 and fixes the inputs (joint torques, torso torque, lift-off
    request);
-2. calls `Simulator.Initialize()`: the LeafSystem's initialization event latches the torques,
-   applies a requested lift-off and runs the segment-start checks; the integrator restarts
-   from its initial step, so the step depends only on the hybrid state and the inputs (a state
-   restored by `reset` continues exactly like an uninterrupted run);
+2. resets the integrator (its step-size history: `Simulator.Initialize()` alone keeps it) and
+   calls `Simulator.Initialize()`: the LeafSystem's initialization event latches the torques,
+   applies a requested lift-off and runs the segment-start checks. The step then depends only
+   on the hybrid state and the inputs, so a state restored by `reset` continues exactly (to the
+   bit) like the uninterrupted run;
 3. `Simulator.AdvanceTo(t0 + h)`: Drake integrates, locates the witness functions' zeros
    (touchdown, lift-off, assumptions) and applies their unrestricted updates;
 4. reads the events the LeafSystem logged and the statistics a monitor gathered at every
@@ -119,9 +120,9 @@ class DrakeBackend:
         self.simulator = Simulator(self.system)
         self.context = self.simulator.get_mutable_context()
         self.context.SetAccuracy(self.settings.target_accuracy)
-        integrator = ResetIntegratorFromFlags(self.simulator, self.settings.integrator,
-                                              self.settings.max_step_size)
-        integrator.set_target_accuracy(self.settings.target_accuracy)
+        self.integrator = ResetIntegratorFromFlags(self.simulator, self.settings.integrator,
+                                                   self.settings.max_step_size)
+        self._restart_integrator()
         self._fix_inputs(np.zeros(NUM_LINKS), 0.0, False)
         self._torso_torque = 0.0
         self._report: StepReport | None = None
@@ -165,6 +166,7 @@ class DrakeBackend:
         self._fix_inputs(u, external_torso_torque, lift_off_request)
         self._report = report
         try:
+            self._restart_integrator()
             self.simulator.Initialize()
             if not self.system.get_mode(context).fallen:
                 self.simulator.AdvanceTo(t_end)
@@ -188,6 +190,15 @@ class DrakeBackend:
             com_velocity=(float(value.com_velocity[0]), float(value.com_velocity[1])))
 
     # -- helpers --------------------------------------------------------------------------------
+    def _restart_integrator(self) -> None:
+        """Forget the integrator's step-size history (Simulator.Initialize keeps it), so that a
+        macro step depends only on the hybrid state and the inputs: a restored state continues
+        exactly like the uninterrupted run."""
+        integrator = self.integrator
+        integrator.Reset()  # also wipes the settings
+        integrator.set_maximum_step_size(self.settings.max_step_size)
+        integrator.set_target_accuracy(self.settings.target_accuracy)
+
     def _fix_inputs(self, u, torso_torque: float, lift_off_request: bool) -> None:
         system, context = self.system, self.context
         system.joint_torques_port.FixValue(context, np.asarray(u, float).reshape(NUM_LINKS))

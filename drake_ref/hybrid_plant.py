@@ -323,6 +323,11 @@ class DrakeHybridBiped(LeafSystem):
         self._load(theta, theta_dot)
         return float(self.multibody_plant.CalcKineticEnergy(self._scratch))
 
+    def potential_energy(self, theta) -> float:
+        """Gravitational potential energy (J), zero at the stance ankle's height (CalcPotentialEnergy)."""
+        self._load(theta, np.zeros(NUM_LINKS))
+        return float(self.multibody_plant.CalcPotentialEnergy(self._scratch))
+
     def evaluate(self, theta, theta_dot, torques, torso_torque, phase: int) -> Evaluation:
         """Accelerations, ground forces, points and velocities at one state (cached for the last).
 

@@ -75,10 +75,11 @@ def _state_vector(state) -> np.ndarray:
 
 
 def run_plant(backend: str, steps: int, inputs=None, walker=None, step: float = MACRO_STEP_S,
-              parameters: dict | None = None) -> dict:
+              parameters: dict | None = None, torso_torque: float = 0.0) -> dict:
     """Run a Plant for `steps` macro steps: in closed loop with `walker(t, outputs) -> (u,
-    request)`, or replaying `inputs` (a list of (u, request)). Returns the record: inputs,
-    hybrid states and outputs after each step, events, wall time per step (s)."""
+    request)`, or replaying `inputs` (a list of (u, request)); `torso_torque` (N m) on the
+    torso_torque_ext input throughout. Returns the record: inputs, hybrid states and outputs
+    after each step, events, wall time per step (s)."""
     plant, recorder = _make_plant(backend, parameters)
     record = {"inputs": [], "states": [], "outputs": [], "step_wall_s": []}
     outputs = plant.get_outputs()
@@ -89,7 +90,7 @@ def run_plant(backend: str, steps: int, inputs=None, walker=None, step: float = 
         else:
             u, request = walker(t, outputs)
         plant.set_inputs({**{f"u[{i + 1}]": float(u[i]) for i in range(5)},
-                          "lift_off_request": bool(request)})
+                          "lift_off_request": bool(request), "torso_torque_ext": torso_torque})
         start = time.perf_counter()
         plant.do_step(t, step)
         record["step_wall_s"].append(time.perf_counter() - start)
