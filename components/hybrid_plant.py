@@ -257,8 +257,6 @@ class HandDerivedBackend:
         self._prepare(s, torso_torque)
         phase = s.phase
         rhs = self._rhs[phase]
-        stance_x = s.stance_ankle[0]
-        w = self.foot_length
         terrain = self.terrain
 
         def assumption_guard(t, x):
@@ -266,12 +264,7 @@ class HandDerivedBackend:
 
         if phase == SINGLE_SUPPORT:
             def guard(t, x):
-                v = self._sample_vector(phase, x)
-                ankle_x = stance_x + v[_ANKLE_W]
-                if ankle_x <= stance_x:
-                    return 1.0
-                ankle_z = s.stance_ankle[1] + v[_ANKLE_W + 1]
-                return ankle_z - terrain.max_height(ankle_x, ankle_x + w)
+                return self._touchdown_witness(self._sample_vector(phase, x), s.stance_ankle)
         else:
             def guard(t, x):
                 return float(self._sample_vector(phase, x)[_F_STANCE + 1])
@@ -339,14 +332,18 @@ class HandDerivedBackend:
         return s.evolve(fallen=True, fall_reason=reason)
 
     def touchdown_guard(self, s: HybridState) -> float:
-        """The touchdown witness at state s (m): swing sole clearance, +1 while not armed."""
+        """The touchdown witness at single-support state s (m): the swing sole's clearance above
+        the terrain under it, +1 while not armed (swing ankle not ahead of the stance ankle)."""
         self._prepare(s, self._torso_torque)
-        v = self._sample_vector(SINGLE_SUPPORT, np.r_[s.theta, s.theta_dot])
-        ankle_x = s.stance_ankle[0] + v[_ANKLE_W]
-        if ankle_x <= s.stance_ankle[0]:
+        return self._touchdown_witness(
+            self._sample_vector(SINGLE_SUPPORT, np.r_[s.theta, s.theta_dot]), s.stance_ankle)
+
+    def _touchdown_witness(self, vector, stance_ankle) -> float:
+        ankle_x = stance_ankle[0] + vector[_ANKLE_W]
+        if ankle_x <= stance_ankle[0]:
             return 1.0
-        return s.stance_ankle[1] + v[_ANKLE_W + 1] - self.terrain.max_height(
-            ankle_x, ankle_x + self.foot_length)
+        ankle_z = stance_ankle[1] + vector[_ANKLE_W + 1]
+        return float(ankle_z - self.terrain.max_height(ankle_x, ankle_x + self.foot_length))
 
     def _touchdown(self, s: HybridState, report: StepReport) -> HybridState:
         vector = self._sample_vector(SINGLE_SUPPORT, np.r_[s.theta, s.theta_dot])

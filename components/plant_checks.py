@@ -95,7 +95,7 @@ def zmp_margin(sample: ContactSample, foot_length: float) -> float:
     if not fz > 0.0:
         return -1.0
     offset = -sample.stance_ankle_torque / fz
-    return min(offset, foot_length - offset)
+    return min(offset, foot_length - offset) + 0.0   # + 0.0: no -0.0 at the heel
 
 
 def assumption_margins(sample: ContactSample, terrain: Terrain,

@@ -213,3 +213,16 @@ def test_the_reference_walker_is_deterministic():
     first = walk(make_plant(), duration=1.5)
     second = walk(make_plant(), duration=1.5)
     assert first["u"] == second["u"] and first["lift_off_request"] == second["lift_off_request"]
+
+
+def test_touchdown_guard_sign_above_below_and_behind():
+    for height, sign in ((0.01, 1.0), (-0.00005, -1.0)):   # (the start may be 0.1 mm in)
+        plant, _ = single_support_plant(swing_at=(0.25, height), swing_velocity=(0.0, 0.0))
+        value = plant.backend.touchdown_guard(plant.hybrid_state)
+        assert value == pytest.approx(height, abs=1e-12) and np.sign(value) == sign
+    plant, _ = single_support_plant(swing_at=(-0.25, -0.00005), swing_velocity=(0.0, 0.0))
+    assert plant.backend.touchdown_guard(plant.hybrid_state) == 1.0      # not armed behind
+    # over a riser the guard is the clearance above the higher tread under the sole
+    plant, _ = single_support_plant(swing_at=(0.3, 0.08), swing_velocity=(0.0, 0.0),
+                                    stairs="0.05:0.4", stairs_start_x=0.45)
+    assert plant.backend.touchdown_guard(plant.hybrid_state) == pytest.approx(0.03, abs=1e-12)
