@@ -180,3 +180,11 @@ def test_a_non_finite_state_is_reported_as_a_numerical_failure_not_propagated():
     out = plant.get_outputs()
     assert out["fallen"] and "numerical failure" in out["fall_reason"]
     assert "not finite" in out["fall_reason"]
+
+
+def test_the_swing_foot_dipping_into_the_tread_behind_the_stance_foot_is_a_fall():
+    # just lifted behind the stance foot but moving down: no step, the sole goes into the ground
+    plant, u = single_support_plant(swing_at=(-0.25, 0.00005), swing_velocity=(0.0, -0.1))
+    reason = fall_after(plant, u)
+    assert "swing foot" in reason and "tread at z=0.0000" in reason
+    assert "before a touchdown ahead of the stance foot" in reason
