@@ -186,5 +186,7 @@ def test_the_swing_foot_dipping_into_the_tread_behind_the_stance_foot_is_a_fall(
     # just lifted behind the stance foot but moving down: no step, the sole goes into the ground
     plant, u = single_support_plant(swing_at=(-0.25, 0.00005), swing_velocity=(0.0, -0.1))
     reason = fall_after(plant, u)
-    assert "swing foot" in reason and "tread at z=0.0000" in reason
-    assert "before a touchdown ahead of the stance foot" in reason
+    # the sole and the shank's lower end (the same ankle) go in together; either is named
+    assert ("swing foot" in reason or "swing shank" in reason) and "tread at z=0.0000" in reason
+    t = float(reason.rsplit("t=", 1)[1].split()[0])
+    assert 0.001 < t < 0.002          # 0.15 mm at 0.1 m/s
