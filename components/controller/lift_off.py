@@ -1,0 +1,42 @@
+"""When double support ends (the paper has no rule: PAPER-NOTES gap 2).
+
+The controller asks the plant to lift the rear foot (`lift_off_request`) when the rule holds. The
+plant lifts it at the end of the step, so the torque of that step is still a double-support
+torque; with the default rule the rear foot is (nearly) unloaded then, so the single-support
+motion that follows starts with a continuous ground force.
+
+Rules (`NmpcSettings.lift_off_rule`):
+* ``rear_force``: the rear foot's predicted normal force at the end of this step is below
+  `lift_off_force_fraction` of the weight (default);
+* ``com_ahead``: the COM is ahead of the front ankle by `lift_off_com_offset_m`;
+* ``duration``: double support has lasted `lift_off_duration_s`;
+* ``never``: the paper's (missing) rule: the robot stays in double support.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from components.controller.settings import NmpcSettings
+
+
+@dataclass(frozen=True)
+class DoubleSupportState:
+    rear_normal_force_n: float  # predicted at the end of this step
+    weight_n: float
+    com_x_m: float  # relative to the rear ankle
+    front_ankle_x_m: float  # relative to the rear ankle
+    elapsed_s: float  # time in double support at the end of this step
+
+
+def lift_off_requested(settings: NmpcSettings, state: DoubleSupportState) -> bool:
+    rule = settings.lift_off_rule
+    if rule == "rear_force":
+        return state.rear_normal_force_n <= settings.lift_off_force_fraction * state.weight_n
+    if rule == "com_ahead":
+        return state.com_x_m >= state.front_ankle_x_m + settings.lift_off_com_offset_m
+    if rule == "duration":
+        return state.elapsed_s >= settings.lift_off_duration_s - 1e-9
+    if rule == "never":
+        return False
+    raise ValueError(f"unknown lift_off_rule {rule!r}")

@@ -1,0 +1,324 @@
+"""The NMPC controller: the pure controller (`Nmpc`) and its co-simulation component (`Controller`).
+
+Every 30 ms the controller reads the measured state (absolute angles, stance ankle pinned), the
+phase and the stair sensor, solves the OCP of that phase (`ocp.PhaseOcp`, built once per phase)
+from the shifted previous solution and applies the first torque. No trajectory is planned
+off-line: gait, step length and speed come out of the cost and the constraints of every solve.
+
+On a failed or late solve the next torque of the previous plan is applied (the shifted plan),
+and `solver_failures` counts it.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from components.biped_model import BipedModel, relabel
+from components.component import Component, Port, vector_ports
+from components.controller.lift_off import DoubleSupportState, lift_off_requested
+from components.controller.ocp import DOUBLE_SUPPORT, LAYOUT, SINGLE_SUPPORT, PhaseOcp
+from components.controller.settings import NmpcSettings
+from components.controller.solver import (STATUS_FAILED, STATUS_LATE, STATUS_NOT_CONVERGED,
+                                          STATUS_OK, make_solver)
+from components.controller.terrain_view import StairReading, TerrainView
+from components.robot import RobotParameters
+
+#: at most this many SQP iterations right after a phase change (cold start; stops when converged)
+TRANSITION_ITERATIONS = 20
+
+
+@dataclass
+class ControlOutput:
+    u: np.ndarray
+    lift_off_request: bool
+    status: int
+    solve_ms: float
+    cost: float
+    lyapunov: float
+    plan: dict = field(default_factory=dict)
+
+
+class Nmpc:
+    """The controller without ports: `step(...)` -> `ControlOutput`."""
+
+    def __init__(self, settings: NmpcSettings | None = None, robot: RobotParameters | None = None):
+        self.settings = settings or NmpcSettings()
+        self.robot = robot or RobotParameters()
+        self.model = BipedModel(self.robot)
+        self.weight = self.robot.total_mass_kg * self.robot.gravity_mps2
+        self.ocps = {phase: PhaseOcp(self.settings, phase, self.robot)
+                     for phase in (SINGLE_SUPPORT, DOUBLE_SUPPORT)}
+        self.solvers = {phase: make_solver(ocp) for phase, ocp in self.ocps.items()}
+        if self.settings.solver == "sqp-rti":
+            from components.controller.solver import RealTimeIteration
+            self.cold_solvers = {phase: RealTimeIteration(ocp, TRANSITION_ITERATIONS)
+                                 for phase, ocp in self.ocps.items()}
+        else:
+            self.cold_solvers = self.solvers
+        self.reset()
+
+    def reset(self) -> None:
+        self.terrain = TerrainView(self.settings, self.robot.foot_length_m)
+        self.memory = {
+            "phase": None, "stance_x": None, "w": None, "lam": None, "fallback": [],
+            "swing_start_z": None, "dsp_elapsed": 0.0, "failures": 0, "solve_ms": [],
+        }
+
+    # -- state ---------------------------------------------------------------------------------
+    def get_state(self) -> dict:
+        return {"memory": copy.deepcopy(self.memory), "terrain": self.terrain.get_state()}
+
+    def set_state(self, state: dict) -> None:
+        self.memory = copy.deepcopy(state["memory"])
+        self.terrain.set_state(state["terrain"])
+
+    @property
+    def failures(self) -> int:
+        return self.memory["failures"]
+
+    def summary(self) -> dict:
+        times = np.asarray(self.memory["solve_ms"], dtype=float)
+        if times.size == 0:
+            stats = {"median": 0.0, "p95": 0.0, "max": 0.0}
+        else:
+            stats = {"median": float(np.median(times)), "p95": float(np.percentile(times, 95)),
+                     "max": float(times.max())}
+        return {"nmpc_solve_ms": stats, "solver_failures": int(self.memory["failures"])}
+
+    # -- one control step ------------------------------------------------------------------------
+    def parameters(self, theta, theta_dot, phase: int, reading: StairReading,
+                   model_p: np.ndarray | None = None, swing_start_z: float | None = None,
+                   remember: bool = True) -> np.ndarray:
+        """The NLP parameter vector of this step (`remember`: record the reading's treads)."""
+        st = self.settings
+        if remember:
+            self.terrain.update(reading)
+        p = self.model.p if model_p is None else np.asarray(model_p, dtype=float)
+        points = self.model.points(theta)
+        front_z = points["ankle_swing"][1] if phase == DOUBLE_SUPPORT else None
+        terrain = self.terrain.parameters(reading, swing_start_z, points["hip"][1], front_z)
+        terrain.update(v_ref=st.com_velocity_reference_mps, w_v=st.com_velocity_weight,
+                       w_f=st.foothold_weight, xi_offset=st.foothold_offset_m,
+                       w_td=st.touchdown_weight, lift_flag=0.0, td_flag=0.0)
+        if phase == SINGLE_SUPPORT:
+            terrain["lift_flag"], terrain["td_flag"] = self._swing_flags(theta, theta_dot, reading,
+                                                                         terrain)
+        return LAYOUT.pack(theta, theta_dot, p, terrain)
+
+    def _swing_flags(self, theta, theta_dot, reading, terrain) -> tuple[float, float]:
+        """(lift_flag, td_flag): the swing foot rests on a tread now; it may touch down this step."""
+        ankle = self.model.points(theta)["ankle_swing"]
+        velocity = self.model.swing_ankle_jacobian(theta) @ theta_dot
+        tread = self.terrain.tread_below(reading.stance_x + ankle[0])
+        resting = tread is not None and (reading.stance_z + ankle[1] - tread.z) < 2e-3 \
+            and abs(velocity[1]) < 0.05 and ankle[0] < 0.0
+        height = ankle[1] - terrain["dest_z"]
+        reach = max(0.0, -velocity[1]) * self.settings.dt * 1.5 + 0.01
+        landing = ankle[0] > 0.0 and height <= reach
+        return float(resting), float(landing)
+
+    def step(self, theta, theta_dot, phase: int, reading: StairReading,
+             model_p: np.ndarray | None = None) -> ControlOutput:
+        """One control step: the torque to hold over the next dt (and the lift-off request)."""
+        st = self.settings
+        mem = self.memory
+        theta = np.asarray(theta, dtype=float)
+        theta_dot = np.asarray(theta_dot, dtype=float)
+        if phase not in (SINGLE_SUPPORT, DOUBLE_SUPPORT):
+            raise ValueError(f"phase must be 0 or 1, got {phase!r}")
+        self.terrain.update(reading)
+        if phase == SINGLE_SUPPORT:
+            out = self._solve(SINGLE_SUPPORT, theta, theta_dot, reading, model_p)
+            mem["solve_ms"].append(out.solve_ms)
+            return out
+        out = self._solve(DOUBLE_SUPPORT, theta, theta_dot, reading, model_p)
+        total_ms = out.solve_ms
+        if self._lift_off_now(out, theta):
+            # the plant lifts the rear foot at the start of this step and holds our torque in the
+            # single support that follows: solve that OCP for the relabelled state
+            new_theta, new_theta_dot = relabel(theta, theta_dot)
+            new_reading = self._reading_after_lift_off(theta, reading)
+            saved = copy.deepcopy(mem)
+            ssp = self._solve(SINGLE_SUPPORT, new_theta, new_theta_dot, new_reading, model_p,
+                              swing_start_z=reading.stance_z, remember=False)
+            total_ms += ssp.solve_ms
+            if ssp.status in (STATUS_OK, STATUS_NOT_CONVERGED) and ssp.plan:
+                ssp.lift_off_request = True
+                ssp.solve_ms = total_ms
+                mem["solve_ms"].append(total_ms)
+                return ssp
+            self.memory = saved  # no usable single-support torque: stay in double support
+            mem = self.memory
+        out.solve_ms = total_ms
+        mem["solve_ms"].append(total_ms)
+        return out
+
+    def _lift_off_now(self, out: ControlOutput, theta) -> bool:
+        st = self.settings
+        mem = self.memory
+        if not out.plan:
+            return st.lift_off_rule == "duration" and mem["dsp_elapsed"] >= st.lift_off_duration_s
+        points = self.model.points(theta)
+        state = DoubleSupportState(float(out.plan["force"][1, 0]), self.weight,
+                                   float(points["com"][0]), float(points["ankle_swing"][0]),
+                                   mem["dsp_elapsed"])
+        return lift_off_requested(st, state)
+
+    def _reading_after_lift_off(self, theta, reading: StairReading) -> StairReading:
+        """What the stair sensor will report once the front foot is the stance foot: the tread
+        under it from memory; the tread after it if known, else (for this one step) its
+        continuation."""
+        front = self.model.points(theta)["ankle_swing"]
+        x = reading.stance_x + float(front[0])
+        tread = self.terrain.tread_below(x)
+        if tread is None:
+            return StairReading(x, reading.stance_z + float(front[1]), reading.ahead_z,
+                                reading.ahead_x + reading.ahead_depth, reading.ahead_z,
+                                reading.ahead_x + reading.ahead_depth, 1000.0)
+        following = [t for t in self.terrain.treads if abs(t.x_start - tread.x_end) < 1e-6]
+        if following:
+            nxt = following[0]
+            return StairReading(x, tread.z, tread.z, tread.x_end, nxt.z, nxt.x_start,
+                                nxt.x_end - nxt.x_start)
+        return StairReading(x, tread.z, tread.z, tread.x_end, tread.z, tread.x_end, 1000.0)
+
+    def _solve(self, phase: int, theta, theta_dot, reading: StairReading, model_p=None,
+               swing_start_z: float | None = None, remember: bool = True) -> ControlOutput:
+        """Solve the OCP of `phase` from the shifted previous solution (or cold) and apply the
+        fallback on a failure. Updates the warm start memory."""
+        st = self.settings
+        mem = self.memory
+        new_stance = mem["stance_x"] is None or abs(reading.stance_x - mem["stance_x"]) > 1e-6
+        continuing = mem["phase"] == phase and not new_stance and mem["w"] is not None
+        if phase == SINGLE_SUPPORT and not continuing:
+            if swing_start_z is None:
+                ankle = self.model.points(theta)["ankle_swing"]
+                swing_start_z = reading.stance_z + float(ankle[1])
+            mem["swing_start_z"] = swing_start_z
+        if phase == DOUBLE_SUPPORT and not continuing:
+            mem["dsp_elapsed"] = 0.0
+        ocp = self.ocps[phase]
+        P = self.parameters(theta, theta_dot, phase, reading, model_p, mem["swing_start_z"],
+                            remember)
+        if continuing:
+            guess, lam = ocp.shifted(mem["w"]), mem["lam"]
+            solver = self.solvers[phase]
+        else:
+            hold = mem.get("last_u") if phase == DOUBLE_SUPPORT else None
+            guess, lam = ocp.initial_guess(theta, theta_dot, P, hold), None
+            solver = self.cold_solvers[phase]
+        self.last_problem = (phase, P, guess, lam)  # for diagnostics only (not part of the state)
+        result = solver.solve(P, guess, lam)
+        status = result.status
+        if result.usable and result.time_ms > st.max_solve_ms:
+            status = STATUS_LATE
+        plan = None
+        if result.usable and status != STATUS_LATE:
+            plan = self._plan(ocp, result.w, P)
+            if not np.all(np.isfinite(plan["u"])):
+                status, plan = STATUS_FAILED, None
+        if plan is not None:
+            mem["w"], mem["lam"] = result.w, result.lam_g
+            u = plan["u"][:, 0]
+            mem["fallback"] = [plan["u"][:, k].tolist() for k in range(1, st.Np)]
+        else:
+            mem["failures"] += 1
+            if mem["fallback"] and continuing:
+                u = np.asarray(mem["fallback"].pop(0))
+            else:
+                u = np.asarray(mem.get("last_u") or np.zeros(5))
+            mem["w"] = ocp.shifted(mem["w"]) if continuing else None
+            mem["lam"] = None
+            if status not in (STATUS_FAILED, STATUS_LATE):
+                status = STATUS_FAILED
+        u = np.clip(u, -st.torque_limit_nm, st.torque_limit_nm)
+        mem["last_u"] = u.tolist()
+        mem["phase"], mem["stance_x"] = phase, reading.stance_x
+        if phase == DOUBLE_SUPPORT:
+            mem["dsp_elapsed"] += st.dt
+        cost = plan["cost"] if plan is not None else float("nan")
+        lyapunov = plan["lyapunov"] if plan is not None else float("nan")
+        return ControlOutput(u, False, status, result.time_ms, cost, lyapunov, plan or {})
+
+    def _plan(self, ocp: PhaseOcp, w, P) -> dict:
+        names = ocp.evaluate.name_out()
+        values = ocp.evaluate(w, P)
+        out = {}
+        for name, value in zip(names, values):
+            array = np.asarray(value, dtype=float)
+            out[name] = float(array.ravel()[0]) if array.size == 1 else array
+        out["w"] = np.asarray(w)
+        out["P"] = np.asarray(P)
+        return out
+
+
+# -- the component ----------------------------------------------------------------------------
+_STAIR_INPUTS = (
+    ("stance_tip_x", "stance ankle (tip) x, world"),
+    ("stance_tip_z", "stance ankle (tip) z, world"),
+    ("tread_here_z", "height of the tread under the stance foot"),
+    ("tread_here_end_x", "front edge x of the tread under the stance foot"),
+    ("tread_ahead_z", "height of the next tread"),
+    ("tread_ahead_x", "start x (riser) of the next tread"),
+    ("tread_ahead_depth", "depth of the next tread"),
+)
+
+
+class Controller(Component):
+    """The NMPC as a co-simulation component (instance name `controller` in the scenarios).
+
+    Inputs: theta[1..5] (rad), theta_dot[1..5] (rad/s), phase (0 single, 1 double support), the
+    stance tip and the stair sensor (m, world). Outputs: u[1..5] (N.m), lift_off_request,
+    solve_time_ms, solver_status (0 ok, 1 not converged, 2 failed, 3 late), solver_failures
+    (cumulative), cost, lyapunov_value (V of (23)). Parameters: `NmpcSettings`.
+    """
+
+    Parameters = NmpcSettings
+    signal_ports = (
+        *vector_ports("theta", 5, "input", "rad", "absolute link angle"),
+        *vector_ports("theta_dot", 5, "input", "rad/s", "absolute link angular velocity"),
+        Port("phase", "input", "Integer", "", 0, "0 single support, 1 double support", 0, 1),
+        *(Port(name, "input", "Real", "m", 0.0, text) for name, text in _STAIR_INPUTS),
+        *vector_ports("u", 5, "output", "N.m", "joint torque"),
+        Port("lift_off_request", "output", "Boolean", "", False,
+             "true: end double support (lift the rear foot) at the end of this step"),
+        Port("solve_time_ms", "output", "Real", "ms", 0.0, "wall time of this step's solve"),
+        Port("solver_status", "output", "Integer", "", 0,
+             "0 ok, 1 not converged, 2 failed (fallback), 3 late (fallback)"),
+        Port("solver_failures", "output", "Integer", "", 0, "failed or late solves so far"),
+        Port("cost", "output", "Real", "1", 0.0, "optimal cost of this step's OCP"),
+        Port("lyapunov_value", "output", "Real", "1", 0.0,
+             "V of (23): the normalised ZMP terms summed over the horizon"),
+    )
+
+    def _initialize(self, start_time: float) -> None:
+        self.nmpc = Nmpc(self.parameters)
+
+    def _do_step(self, current_time: float, step_size: float) -> None:
+        theta = [self.inputs[f"theta[{i}]"] for i in range(1, 6)]
+        theta_dot = [self.inputs[f"theta_dot[{i}]"] for i in range(1, 6)]
+        reading = StairReading.from_inputs(self.inputs)
+        out = self.nmpc.step(theta, theta_dot, int(self.inputs["phase"]), reading)
+        for i in range(5):
+            self.outputs[f"u[{i + 1}]"] = float(out.u[i])
+        self.outputs["lift_off_request"] = bool(out.lift_off_request)
+        self.outputs["solve_time_ms"] = float(out.solve_ms)
+        self.outputs["solver_status"] = int(out.status)
+        self.outputs["solver_failures"] = int(self.nmpc.failures)
+        self.outputs["cost"] = float(out.cost) if np.isfinite(out.cost) else 0.0
+        self.outputs["lyapunov_value"] = float(out.lyapunov) if np.isfinite(out.lyapunov) else 0.0
+
+    def _get_state(self):
+        return self.nmpc.get_state() if self.initialized else None
+
+    def _set_state(self, internal) -> None:
+        if internal is not None:
+            self.nmpc.set_state(internal)
+
+    def summary(self) -> dict:
+        if not self.initialized:
+            return {"nmpc_solve_ms": {"median": 0.0, "p95": 0.0, "max": 0.0}, "solver_failures": 0}
+        return self.nmpc.summary()

@@ -1,0 +1,183 @@
+"""Parameters of the NMPC controller (one frozen dataclass, every field with its unit).
+
+The paper's values (Section 6, Table 2) are the defaults wherever they work. Where the paper is
+silent or its setting does not walk, the field says so and `docs/nmpc.md` gives the evidence;
+each such mechanism can be switched back to the paper's setting (usually by a zero weight or the
+value named in its description).
+
+Angles follow docs/conventions.md (absolute, from the upward vertical, lean forward positive);
+Table 2 is given here already converted to that convention.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+from components.component import parameter_field
+from components.robot import TABLE2_THETA_MAX_DEG, TABLE2_THETA_MIN_DEG, TORQUE_LIMIT_NM
+
+SOLVERS = ("sqp-rti", "sqp", "ipopt")
+MODELS = ("exact", "rbf")
+LIFT_OFF_RULES = ("rear_force", "com_ahead", "duration", "never")
+
+
+@dataclass(frozen=True)
+class NmpcSettings:
+    """Every tunable of the NMPC. Units are in the field names' metadata and descriptions."""
+
+    # -- horizon (paper, Section 6) ------------------------------------------------------
+    Np: int = parameter_field(5, "1", "prediction horizon (nodes); paper: 5", 1, 60)
+    Nc: int = parameter_field(4, "1", "control horizon: torques after node Nc-1 are held (move "
+                              "blocking); paper: 4", 1, 60)
+    dt: float = parameter_field(0.030, "s", "sampling time of the prediction and of the "
+                                "controller; paper: 30 ms", 1e-3, 0.2)
+    # -- cost (5)-(6) --------------------------------------------------------------------
+    Q: float = parameter_field(100.0, "1", "weight of the normalised ZMP/CoP term (5); paper: 100",
+                               0.0)
+    R: tuple = parameter_field((0.01,) * 5, "1/(N.m)^2", "diagonal of the torque weight R of (5); "
+                               "paper: 0.01 I")
+    # -- constraints (7)-(15) ------------------------------------------------------------
+    theta_min_deg: tuple = parameter_field(TABLE2_THETA_MIN_DEG, "deg",
+                                           "lower joint-angle limits (Table 2, our convention)")
+    theta_max_deg: tuple = parameter_field(TABLE2_THETA_MAX_DEG, "deg",
+                                           "upper joint-angle limits (Table 2, our convention)")
+    torque_limit_nm: float = parameter_field(TORQUE_LIMIT_NM, "N.m", "|u_i| limit (8); paper 350",
+                                             0.0)
+    torso_margin_deg: float = parameter_field(
+        0.3, "deg", "the torso bound (10) is tightened by this much in the prediction, because the "
+        "plant moves between the nodes (paper: 0)", 0.0, 3.0)
+    hip_height_min_m: float = parameter_field(
+        0.80, "m", "lower bound of the hip height above the stance ankle (11); in double support "
+        "above the lower of the two ankles", 0.0, 1.04)
+    hip_height_max_m: float = parameter_field(
+        1.03, "m", "upper bound of the hip height above the stance ankle (11); in double support "
+        "above the higher of the two ankles", 0.0, 1.1)
+    com_velocity_min_mps: float = parameter_field(0.0, "m/s", "lower bound of the COM's "
+                                                  "horizontal velocity (9); paper: 0")
+    delta: float = parameter_field(1.5, "m/s", "delta of the vertical swing envelope (13); paper 1.5",
+                                   0.0)
+    beta_min: float = parameter_field(4.0, "1", "beta_min of the horizontal swing envelope (12); "
+                                      "Table 2: 4", 0.0)
+    beta_max: float = parameter_field(15.0, "1", "beta_max of (12); Table 2: 15", 0.0)
+    swing_apex_m: float = parameter_field(
+        0.06, "m", "H_m of (12)-(13) is this much above the higher of the two treads the swing "
+        "foot leaves and reaches (the paper does not give H_m)", 0.005, 0.5)
+    cop_margin_m: float = parameter_field(0.01, "m", "the CoP is kept this far inside each foot "
+                                          "with an actuated ankle", 0.0, 0.09)
+    min_normal_force_fraction: float = parameter_field(
+        0.2, "1", "single support: the stance normal force stays above this fraction of the "
+        "weight (keeps the CoP defined)", 0.0, 1.0)
+    front_min_force_fraction: float = parameter_field(
+        0.02, "1", "double support: the front foot's normal force stays above this fraction of the "
+        "weight (the plant counts a front foot lifting as a fall)", 0.0, 1.0)
+    friction_coefficient: float = parameter_field(0.7, "1", "Coulomb friction of the feet; the "
+                                                  "ground force stays in this cone", 0.0)
+    touchdown_force_margin: float = parameter_field(
+        0.05, "1", "when a touchdown may happen within the step, the front normal force of the "
+        "double support that follows under the held torque stays above this fraction of the weight",
+        0.0, 1.0)
+    torso_lookahead_s: float = parameter_field(
+        0.05, "s", "a touchdown may not send the torso out of its bounds within this time (its "
+        "angle plus this times its post-impact velocity)", 0.0, 1.0)
+    edge_margin_m: float = parameter_field(0.02, "m", "clearance of the swing foot and shank to a "
+                                           "stair edge, horizontally (14) and vertically (15)", 0.0)
+    smoothing_m: float = parameter_field(0.005, "m", "width of the smooth max / smooth switches "
+                                         "used instead of the IF of (13)-(15)", 1e-5, 0.1)
+    landing_room_m: float = parameter_field(
+        0.30, "m", "the swing foot aims at the stance tread itself when the heel can land at least "
+        "this far ahead of the stance heel with the whole foot on it; otherwise at the next tread",
+        0.0)
+    switch_width_m: float = parameter_field(
+        0.02, "m", "width of the logistic switches between the lift and landing halves of (12)-(13) "
+        "(at x_e = x_b) and of the touchdown term (at the foothold target)", 1e-4, 0.2)
+    # -- progress (PAPER-NOTES gap 1; paper: off) -------------------------------------------
+    com_velocity_weight: float = parameter_field(
+        0.0, "s^2/m^2", "weight of (v_COM,x - v_ref)^2 at every node (Herdt et al. 2010); 0 is the "
+        "paper's cost", 0.0)
+    com_velocity_reference_mps: float = parameter_field(0.35, "m/s", "v_ref of the COM velocity "
+                                                        "term", 0.0, 2.0)
+    foothold_weight: float = parameter_field(
+        0.0, "1/m^2", "weight of the swing heel's distance to its foothold target at the last node "
+        "(target: the COM's capture point + foothold_offset_m, on the sensed destination tread); "
+        "0 is the paper's cost", 0.0)
+    foothold_offset_m: float = parameter_field(0.10, "m", "foothold target = capture point + this",
+                                               -0.5, 0.5)
+    touchdown_weight: float = parameter_field(
+        0.0, "1/m", "weight of the LINEAR pull of the swing heel down to the destination tread at "
+        "every node, once the heel is past its foothold target; 0 is the paper's cost", 0.0)
+    terminal_weight_factor: float = parameter_field(1.0, "1", "the progress terms of the last node "
+                                                    "are multiplied by this", 0.0)
+    # -- double support end (PAPER-NOTES gap 2) -------------------------------------------------
+    lift_off_rule: str = parameter_field(
+        "rear_force", "", "when lift_off_request becomes true: rear_force (the rear foot's normal "
+        "force below lift_off_force_fraction of the weight), com_ahead (COM ahead of the front "
+        "ankle by lift_off_com_offset_m), duration (after lift_off_duration_s), never (the paper: no "
+        "rule)")
+    lift_off_force_fraction: float = parameter_field(0.1, "1", "rear_force rule threshold", 0.0, 1.0)
+    lift_off_com_offset_m: float = parameter_field(0.02, "m", "com_ahead rule offset", -0.5, 0.5)
+    lift_off_duration_s: float = parameter_field(0.3, "s", "duration rule", 0.0)
+    # -- numerics --------------------------------------------------------------------------
+    solver: str = parameter_field("sqp-rti", "", "sqp-rti (one Gauss-Newton SQP iteration per "
+                                  "step, qpOASES), sqp (CasADi sqpmethod + qpOASES, Gauss-Newton "
+                                  "Hessian), ipopt")
+    sqp_max_iter: int = parameter_field(20, "1", "iterations of the sqp solver", 1, 1000)
+    ipopt_hessian: str = parameter_field("gauss-newton", "", "ipopt's Hessian: gauss-newton or "
+                                         "exact")
+    jit: bool = parameter_field(False, "", "compile the NLP's functions to C (gcc) and cache them")
+    regularization: float = parameter_field(1e-6, "1", "Levenberg-Marquardt term added to the "
+                                            "Gauss-Newton Hessian", 0.0)
+    max_solve_ms: float = parameter_field(1000.0, "ms", "a solve slower than this counts as late: "
+                                          "the shifted previous plan is applied and counted as a "
+                                          "failure", 0.0)
+    model: str = parameter_field("exact", "", "predictor: exact (hand-derived dynamics with the "
+                                 "model parameters as NLP parameters) or rbf")
+
+    def __post_init__(self):
+        problems = []
+        if self.Nc > self.Np:
+            problems.append(f"Nc ({self.Nc}) must not exceed Np ({self.Np})")
+        if len(self.R) != 5 or min(self.R) < 0.0:
+            problems.append(f"R needs 5 non-negative weights, got {self.R!r}")
+        for name in ("theta_min_deg", "theta_max_deg"):
+            if len(getattr(self, name)) != 5:
+                problems.append(f"{name} needs 5 values, got {getattr(self, name)!r}")
+        if not problems and any(lo >= hi for lo, hi in zip(self.theta_min_deg, self.theta_max_deg)):
+            problems.append("every theta_min_deg must be below its theta_max_deg")
+        if self.hip_height_min_m >= self.hip_height_max_m:
+            problems.append(f"hip_height_min_m ({self.hip_height_min_m}) must be below "
+                            f"hip_height_max_m ({self.hip_height_max_m})")
+        if self.beta_min > self.beta_max:
+            problems.append(f"beta_min ({self.beta_min}) must not exceed beta_max ({self.beta_max})")
+        if (len(self.theta_min_deg) == 5 and len(self.theta_max_deg) == 5 and self.torso_margin_deg
+                >= 0.5 * (self.theta_max_deg[2] - self.theta_min_deg[2])):
+            problems.append("torso_margin_deg leaves no room inside the torso limits")
+        choices = dict(solver=SOLVERS, model=MODELS, lift_off_rule=LIFT_OFF_RULES,
+                       ipopt_hessian=("gauss-newton", "exact"))
+        for name, allowed in choices.items():
+            if getattr(self, name) not in allowed:
+                problems.append(f"{name} must be one of {', '.join(allowed)}; got "
+                                f"{getattr(self, name)!r}")
+        for field in dataclasses.fields(self):
+            value = getattr(self, field.name)
+            values = value if isinstance(value, tuple) else (value,)
+            for item in values:
+                if isinstance(item, float) and not math.isfinite(item):
+                    problems.append(f"{field.name} must be finite, got {value!r}")
+            low, high = field.metadata.get("minimum"), field.metadata.get("maximum")
+            if isinstance(value, (int, float)) and not isinstance(value, bool):
+                if low is not None and value < low:
+                    problems.append(f"{field.name} = {value!r} is below its minimum {low}")
+                if high is not None and value > high:
+                    problems.append(f"{field.name} = {value!r} is above its maximum {high}")
+        if problems:
+            raise ValueError("bad NMPC settings: " + "; ".join(problems))
+
+    def with_(self, **changes) -> "NmpcSettings":
+        """A copy with some fields changed (validated)."""
+        return dataclasses.replace(self, **changes)
+
+    @property
+    def horizon_s(self) -> float:
+        return self.Np * self.dt

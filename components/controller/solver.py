@@ -1,0 +1,225 @@
+"""Solvers of a `PhaseOcp`: real-time iteration, CasADi sqpmethod and ipopt.
+
+* ``sqp-rti``: one Gauss-Newton SQP iteration per control step from the shifted previous solution
+  (Diehl's real-time iteration): one evaluation of the linearisation (GN Hessian, gradient,
+  constraints and their Jacobian) and one qpOASES QP, full step.
+* ``sqp``: CasADi ``sqpmethod`` with qpOASES and the same Gauss-Newton Hessian (passed as
+  ``hess_lag``), warm started from the shifted solution and multipliers; the paper's solver family
+  (MATLAB fmincon's SQP).
+* ``ipopt``: interior point, Gauss-Newton or exact Hessian.
+
+With ``jit`` the functions are generated as C, compiled once with gcc and cached on disk
+(`codegen_cache`), keyed by a hash of the generated source, so a second process loads them at
+once.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from components.controller.codegen import compiled
+from components.controller.ocp import PhaseOcp
+
+#: solver_status values (the Integer output port)
+STATUS_OK = 0
+STATUS_NOT_CONVERGED = 1  # the solver stopped early (iteration limit) with a usable point
+STATUS_FAILED = 2  # the QP/NLP failed: the fallback plan was applied
+STATUS_LATE = 3  # the solve took longer than max_solve_ms: the fallback plan was applied
+STATUS_NAMES = {STATUS_OK: "ok", STATUS_NOT_CONVERGED: "not converged", STATUS_FAILED: "failed",
+                STATUS_LATE: "late"}
+
+_QUIET_QPOASES = {"printLevel": "none", "error_on_fail": False}
+
+
+@dataclass
+class SolveResult:
+    w: np.ndarray
+    lam_g: np.ndarray
+    status: int
+    iterations: int
+    time_ms: float
+    message: str = ""
+
+    @property
+    def usable(self) -> bool:
+        return self.status in (STATUS_OK, STATUS_NOT_CONVERGED) and bool(np.all(np.isfinite(self.w)))
+
+
+class _Base:
+    def __init__(self, ocp: PhaseOcp):
+        self.ocp = ocp
+        self.settings = ocp.settings
+
+    def _function(self, name, inputs, outputs, names_in, names_out) -> ca.Function:
+        function = ca.Function(name, inputs, outputs, names_in, names_out)
+        if self.settings.jit:
+            return compiled(function)
+        return function
+
+
+class RealTimeIteration(_Base):
+    """One Gauss-Newton SQP step per call, QP solved by qpOASES."""
+
+    name = "sqp-rti"
+
+    def __init__(self, ocp: PhaseOcp, iterations: int = 1, step_tolerance: float = 1e-6):
+        super().__init__(ocp)
+        self.iterations = iterations
+        self.step_tolerance = step_tolerance
+        jac = ca.jacobian(ocp.g, ocp.w)
+        grad = ca.gradient(ocp.f, ocp.w)
+        self.linearize = self._function(
+            f"linearize_{ocp.phase}", [ocp.w, ocp.P], [ocp.hessian_gn, grad, ocp.g, jac],
+            ["w", "P"], ["H", "grad", "g", "J"])
+        self._qp_structure = {"h": ocp.hessian_gn.sparsity(), "a": jac.sparsity()}
+        self.qp = self._new_qp()
+
+    def _new_qp(self) -> ca.Function:
+        return ca.conic("rti_qp", "qpoases", self._qp_structure, dict(_QUIET_QPOASES, nWSR=500))
+
+    def solve(self, P, w_guess, lam_guess=None) -> SolveResult:
+        start = time.perf_counter()
+        w = np.asarray(w_guess, dtype=float).copy()
+        lam = np.zeros(self.ocp.ng) if lam_guess is None else np.asarray(lam_guess, float)
+        status, message = STATUS_OK, ""
+        done = 0
+        for _ in range(self.iterations):
+            done += 1
+            H, grad, g, J = self.linearize(w, P)
+            g = np.asarray(g).ravel()
+            result = self.qp(h=H, g=grad, a=J, lba=self.ocp.lbg - g, uba=self.ocp.ubg - g,
+                             lbx=self.ocp.lbw - w, ubx=self.ocp.ubw - w, lam_a0=lam)
+            stats = self.qp.stats()
+            if not stats.get("success", False):
+                status, message = STATUS_FAILED, str(stats.get("return_status", "qp failed"))
+                # qpOASES keeps its hot-start state in the Function's memory and cannot hot-start
+                # from a failed QP ("Unable to perform homotopy"): start a fresh QP solver
+                self.qp = self._new_qp()
+                break
+            step = np.asarray(result["x"]).ravel()
+            w = w + step
+            lam = np.asarray(result["lam_a"]).ravel()
+            if np.max(np.abs(step)) < self.step_tolerance:
+                break
+        elapsed = 1e3 * (time.perf_counter() - start)
+        return SolveResult(w, lam, status, done, elapsed, message)
+
+
+class SqpMethod(_Base):
+    """CasADi sqpmethod + qpOASES with the Gauss-Newton Hessian."""
+
+    name = "sqp"
+
+    def __init__(self, ocp: PhaseOcp, max_iter: int = 20):
+        super().__init__(ocp)
+        lam_f = ca.SX.sym("lam_f")
+        lam_g = ca.SX.sym("lam_g", ocp.ng)
+        hess = self._function("nlp_hess_l", [ocp.w, ocp.P, lam_f, lam_g],
+                              [lam_f * ocp.hessian_gn], ["x", "p", "lam_f", "lam_g"],
+                              ["triu_hess_gamma_x_x"])
+        grad = ca.gradient(ocp.f, ocp.w)
+        jac = ca.jacobian(ocp.g, ocp.w)
+        jac_fg = self._function("nlp_jac_fg", [ocp.w, ocp.P], [ocp.f, grad, ocp.g, jac],
+                                ["x", "p"], ["f", "grad_f_x", "g", "jac_g_x"])
+        self._nlp_function = self._function("nlp", [ocp.w, ocp.P], [ocp.f, ocp.g], ["x", "p"],
+                                            ["f", "g"])
+        self._options = {
+            "qpsol": "qpoases", "qpsol_options": dict(_QUIET_QPOASES, nWSR=500),
+            "hess_lag": hess, "jac_fg": jac_fg, "max_iter": max_iter, "print_time": False,
+            "print_header": False, "print_iteration": False, "print_status": False,
+            "error_on_fail": False, "tol_pr": 1e-6, "tol_du": 1e-4, "min_step_size": 1e-10}
+        self.solver = self._new_solver()
+
+    def _new_solver(self) -> ca.Function:
+        return ca.nlpsol(f"sqp_{self.ocp.phase}", "sqpmethod", self._nlp_function, self._options)
+
+    def solve(self, P, w_guess, lam_guess=None) -> SolveResult:
+        start = time.perf_counter()
+        kwargs = dict(x0=w_guess, p=P, lbg=self.ocp.lbg, ubg=self.ocp.ubg, lbx=self.ocp.lbw,
+                      ubx=self.ocp.ubw)
+        if lam_guess is not None:
+            kwargs["lam_g0"] = lam_guess
+        result = self.solver(**kwargs)
+        stats = self.solver.stats()
+        return_status = stats.get("return_status", "")
+        if stats.get("success", False):
+            status = STATUS_OK
+        elif return_status == "Maximum_Iterations_Exceeded":
+            status = STATUS_NOT_CONVERGED
+        else:
+            status = STATUS_FAILED
+        if status != STATUS_OK:
+            # a failed QP leaves qpOASES unable to hot-start (see RealTimeIteration.solve)
+            self.solver = self._new_solver()
+        elapsed = 1e3 * (time.perf_counter() - start)
+        return SolveResult(np.asarray(result["x"]).ravel(), np.asarray(result["lam_g"]).ravel(),
+                           status, int(stats.get("iter_count", 0)), elapsed, return_status)
+
+
+class Ipopt(_Base):
+    """ipopt, warm started; Gauss-Newton (default) or exact Hessian."""
+
+    name = "ipopt"
+
+    def __init__(self, ocp: PhaseOcp, hessian: str = "gauss-newton", max_iter: int = 100):
+        super().__init__(ocp)
+        options = {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes",
+                   "ipopt.max_iter": max_iter, "ipopt.tol": 1e-6, "ipopt.acceptable_tol": 1e-4,
+                   "ipopt.warm_start_init_point": "yes", "ipopt.mu_init": 1e-3,
+                   "ipopt.warm_start_bound_push": 1e-6, "ipopt.warm_start_mult_bound_push": 1e-6,
+                   "error_on_fail": False}
+        if hessian == "gauss-newton":
+            lam_f = ca.SX.sym("lam_f")
+            lam_g = ca.SX.sym("lam_g", ocp.ng)
+            options["hess_lag"] = self._function(
+                "nlp_hess_l", [ocp.w, ocp.P, lam_f, lam_g], [ca.triu(lam_f * ocp.hessian_gn)],
+                ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])
+        if self.settings.jit:
+            options.update(_jit_nlp_options(self, ocp))
+        self.solver = ca.nlpsol(f"ipopt_{ocp.phase}", "ipopt", ocp.nlp, options)
+        self._lam_x = None
+
+    def solve(self, P, w_guess, lam_guess=None) -> SolveResult:
+        start = time.perf_counter()
+        kwargs = dict(x0=w_guess, p=P, lbg=self.ocp.lbg, ubg=self.ocp.ubg, lbx=self.ocp.lbw,
+                      ubx=self.ocp.ubw)
+        if lam_guess is not None:
+            kwargs["lam_g0"] = lam_guess
+        result = self.solver(**kwargs)
+        stats = self.solver.stats()
+        elapsed = 1e3 * (time.perf_counter() - start)
+        return_status = stats.get("return_status", "")
+        if return_status in ("Solve_Succeeded", "Solved_To_Acceptable_Level"):
+            status = STATUS_OK
+        elif return_status in ("Maximum_Iterations_Exceeded",):
+            status = STATUS_NOT_CONVERGED
+        else:
+            status = STATUS_FAILED
+        return SolveResult(np.asarray(result["x"]).ravel(), np.asarray(result["lam_g"]).ravel(),
+                           status, int(stats.get("iter_count", 0)), elapsed, return_status)
+
+
+def _jit_nlp_options(owner: _Base, ocp: PhaseOcp) -> dict:
+    """Compiled first-derivative functions for ipopt."""
+    grad = ca.gradient(ocp.f, ocp.w)
+    jac = ca.jacobian(ocp.g, ocp.w)
+    return {"grad_f": owner._function("nlp_grad_f", [ocp.w, ocp.P], [ocp.f, grad], ["x", "p"],
+                                      ["f", "grad_f_x"]),
+            "jac_g": owner._function("nlp_jac_g", [ocp.w, ocp.P], [ocp.g, jac], ["x", "p"],
+                                     ["g", "jac_g_x"])}
+
+
+def make_solver(ocp: PhaseOcp):
+    """The solver named by the OCP's settings."""
+    settings = ocp.settings
+    if settings.solver == "sqp-rti":
+        return RealTimeIteration(ocp)
+    if settings.solver == "sqp":
+        return SqpMethod(ocp, settings.sqp_max_iter)
+    if settings.solver == "ipopt":
+        return Ipopt(ocp, settings.ipopt_hessian)
+    raise ValueError(f"unknown solver {settings.solver!r}")

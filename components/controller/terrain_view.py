@@ -1,0 +1,153 @@
+"""What the controller knows of the terrain: only what its stair sensor has reported.
+
+The plant's stair-sensor inputs describe the tread under the stance foot (height, front edge) and
+the next tread (height, start = its riser, depth), in world coordinates. `TerrainView` keeps the
+treads it has been told about (so the tread the swing foot leaves is still known after the legs
+swap) and turns them into the OCP's terrain parameters, relative to the stance ankle.
+
+Nothing here reads the scenario's config: a tread is known once the sensor has reported it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from components.controller.settings import NmpcSettings
+
+FAR = 10.0  # m: "no edge within reach"
+NO_CORNER_Z = -10.0  # m: a corner below everything never constrains
+
+
+@dataclass
+class Tread:
+    z: float
+    x_start: float  # -inf when its start was never sensed
+    x_end: float
+
+
+@dataclass
+class StairReading:
+    """The stair-sensor inputs of one step (world frame, m)."""
+
+    stance_x: float
+    stance_z: float
+    here_z: float
+    here_end_x: float
+    ahead_z: float
+    ahead_x: float
+    ahead_depth: float
+
+    @classmethod
+    def from_inputs(cls, inputs: dict) -> "StairReading":
+        return cls(inputs["stance_tip_x"], inputs["stance_tip_z"], inputs["tread_here_z"],
+                   inputs["tread_here_end_x"], inputs["tread_ahead_z"], inputs["tread_ahead_x"],
+                   inputs["tread_ahead_depth"])
+
+
+@dataclass
+class TerrainView:
+    """The sensed treads (world frame) and the OCP parameters derived from them."""
+
+    settings: NmpcSettings
+    foot_length: float = 0.2
+    treads: list[Tread] = field(default_factory=list)
+
+    def update(self, reading: StairReading) -> None:
+        """Record the treads of this reading (merging with those already known)."""
+        self._merge(Tread(reading.ahead_z, reading.ahead_x, reading.ahead_x + reading.ahead_depth))
+        here_start = -np.inf
+        for tread in self.treads:  # the here tread's start is known if it was once "ahead"
+            if abs(tread.x_end - reading.here_end_x) < 1e-6 and abs(tread.z - reading.here_z) < 1e-6:
+                here_start = tread.x_start
+        self._merge(Tread(reading.here_z, here_start, reading.here_end_x))
+        self.treads.sort(key=lambda t: t.x_end)
+
+    def _merge(self, new: Tread) -> None:
+        for tread in self.treads:
+            if abs(tread.x_end - new.x_end) < 1e-6 and abs(tread.z - new.z) < 1e-6:
+                if np.isfinite(new.x_start):
+                    tread.x_start = new.x_start
+                return
+        self.treads.append(new)
+
+    def tread_below(self, x: float) -> Tread | None:
+        """The known tread whose span contains x (the first one, from behind)."""
+        for tread in self.treads:
+            if tread.x_start - 1e-9 <= x <= tread.x_end + 1e-9:
+                return tread
+        return None
+
+    def parameters(self, reading: StairReading, swing_start_z: float | None,
+                   hip_height: float, front_ankle_z: float | None) -> dict[str, float]:
+        """The OCP's terrain dict (TERRAIN_NAMES without v_ref / w_v), relative to the stance ankle.
+
+        `swing_start_z` is the (world) height of the tread the swing foot left, `hip_height` the
+        present hip height above the stance ankle, `front_ankle_z` (double support) the front
+        ankle's height above the stance ankle.
+        """
+        st = self.settings
+        x0, z0 = reading.stance_x, reading.stance_z
+        rel_x = lambda x: float(np.clip(x - x0, -FAR, FAR))
+        here_end = rel_x(reading.here_end_x)
+        here = self.tread_below_end(reading.here_end_x, reading.here_z)
+        here_start = rel_x(here.x_start) if here is not None and np.isfinite(here.x_start) else -FAR
+        previous = self._tread_before(here.x_start if here is not None else -np.inf)
+        z_prev = (previous.z - z0) if previous is not None else 0.0
+        if here_start <= -FAR + 1e-9:
+            z_prev = 0.0
+        z_ahead = reading.ahead_z - z0
+        x_ahead = rel_x(reading.ahead_x)
+        x_ahead_end = rel_x(reading.ahead_x + reading.ahead_depth)
+        # destination of the swing foot: the stance tread if it has room for a step, else the next
+        room = here_end - self.foot_length
+        same_tread = room >= st.landing_room_m
+        if same_tread:
+            dest = (0.0, 0.0, here_end)
+        else:
+            dest = (z_ahead, x_ahead, x_ahead_end)
+        none = (NO_CORNER_Z, -FAR, -FAR)
+        obstacles = [(z_prev, -FAR, here_start) if here_start > -FAR + 1e-9 else none,
+                     none if same_tread else (0.0, here_start, here_end),
+                     (z_ahead, x_ahead, x_ahead_end) if same_tread else none]
+        y_start = (swing_start_z - z0) if swing_start_z is not None else 0.0
+        corner1_z = 0.0 if z_prev < -1e-6 else NO_CORNER_Z
+        corner2_z = z_ahead if z_ahead > 1e-6 else NO_CORNER_Z
+        low, high = st.hip_height_min_m, st.hip_height_max_m
+        if front_ankle_z is not None:
+            low += min(0.0, front_ankle_z)
+            high += max(0.0, front_ankle_z)
+        # a funnel: if the hip is outside the band now, the band starts where it is
+        low = min(low, hip_height - 0.005)
+        high = max(high, hip_height + 0.005)
+        values = {
+            "dest_z": dest[0], "dest_lo": dest[1], "dest_hi": dest[2],
+            "y_start": y_start, "h_apex": max(y_start, dest[0], 0.0) + st.swing_apex_m,
+            "corner1_x": here_start, "corner1_z": corner1_z,
+            "corner2_x": x_ahead, "corner2_z": corner2_z,
+            "hip_low": low, "hip_high": high,
+        }
+        for i, (z, lo, hi) in enumerate(obstacles, start=1):
+            values.update({f"obs{i}_z": z, f"obs{i}_lo": lo, f"obs{i}_hi": hi})
+        return values
+
+    def tread_below_end(self, x_end: float, z: float) -> Tread | None:
+        for tread in self.treads:
+            if abs(tread.x_end - x_end) < 1e-6 and abs(tread.z - z) < 1e-6:
+                return tread
+        return None
+
+    def _tread_before(self, x_start: float) -> Tread | None:
+        if not np.isfinite(x_start):
+            return None
+        for tread in self.treads:
+            if abs(tread.x_end - x_start) < 1e-6:
+                return tread
+        return None
+
+    def get_state(self) -> list[tuple[float, float, float]]:
+        return [(t.z, t.x_start, t.x_end) for t in self.treads]
+
+    def set_state(self, state) -> None:
+        self.treads = [Tread(*item) for item in state]
