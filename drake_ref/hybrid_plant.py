@@ -70,8 +70,8 @@ from pydrake.systems.framework import (BasicVector, EventStatus, LeafSystem,
 from components.plant_backend import (DOUBLE_SUPPORT, SINGLE_SUPPORT, HybridEvent,
                                       relabel_torques)
 from components.plant_checks import (CheckSettings, ContactSample, assumption_margins,
-                                     classify_landing, describe_violation, first_violation,
-                                     impulse_violation, min_margin)
+                                     classify_landing, describe_violation, impulse_violation,
+                                     min_margin, violated)
 from components.terrain import Terrain
 from drake_ref import coordinates
 from drake_ref.reference import (LINK_NAMES, SWING_ANKLE_IN_SHANK, check_coordinate_order,
@@ -480,8 +480,8 @@ class DrakeHybridBiped(LeafSystem):
         sample, _ = self.contact_sample(working.time, working.theta, working.theta_dot,
                                         working.stance_ankle, working.mode, working.torso_torque)
         margins = assumption_margins(sample, self.terrain, self.checks)
-        name = first_violation(margins) or min(margins, key=margins.get)
-        self._fall(working, describe_violation(name, sample, self.terrain, self.checks))
+        self._fall(working, self._reason(violated(margins) or [min(margins, key=margins.get)],
+                                         sample))
         self._write(state, working)
 
     def lift_off_on_request(self, context, state):
@@ -506,6 +506,14 @@ class DrakeHybridBiped(LeafSystem):
         return EventStatus.Succeeded()
 
     # ---- discrete transitions on a working state ----------------------------------------------
+
+    def _reason(self, names: list[str], sample: ContactSample) -> str:
+        """The fall reason for violated margins `names` (most fundamental first), worded like the
+        hand backend's: the first one described, the others listed."""
+        reason = describe_violation(names[0], sample, self.terrain, self.checks)
+        if len(names) > 1:
+            reason += f" (also violated: {', '.join(names[1:])})"
+        return reason
 
     def _fall(self, working: _Working, reason: str) -> None:
         working.new_events.append(HybridEvent(working.time, "fall", reason))
@@ -586,9 +594,9 @@ class DrakeHybridBiped(LeafSystem):
                 working.new_events.append(HybridEvent(
                     working.time, "lift_off_force", "rear foot unloaded at the start of double support"))
                 continue
-            name = first_violation(assumption_margins(sample, self.terrain, self.checks))
-            if name is not None:
-                self._fall(working, describe_violation(name, sample, self.terrain, self.checks))
+            names = violated(assumption_margins(sample, self.terrain, self.checks))
+            if names:
+                self._fall(working, self._reason(names, sample))
             return
         self._fall(working, f"numerical failure: phase chattering at t={working.time:.4f} s")
 

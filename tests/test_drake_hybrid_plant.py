@@ -309,6 +309,23 @@ def test_a_fall_is_located_like_the_hand_plant_and_the_state_is_held():
     assert all(h == held[0] for h in held) and drake["states"][-1].fallen
 
 
+@pytest.mark.parametrize("rise", [0.02, -0.05])
+def test_a_touchdown_on_a_stair_agrees_with_the_hand_plant(rise):
+    # falling forward without torque, the swing foot lands 0.5 m ahead, on a stair from x=0.25
+    parameters = {"initial_phase": "single", "initial_theta": (0.25, 0.0, 0.0, -0.45, -0.2),
+                  "initial_theta_dot": (0.8, 0.5, 0.0, 0.0, 0.0), "stairs": f"{rise}:0.6",
+                  "stairs_start_x": 0.25}
+    zero = [((0.0,) * 5, False)] * 6
+    hand = run_plant("hand", 6, inputs=zero, parameters=parameters)
+    drake = run_plant("drake", 6, inputs=zero, parameters=parameters)
+    figures = compare_records(hand, drake)
+    assert [e.kind for e in drake["events"]][0] == "touchdown"
+    assert figures["same_events"] and figures["event_time_error"] < 1e-9
+    assert figures["state_error"] < 1e-9 and not figures["discrete_mismatches"]
+    last = drake["states"][-1]
+    assert (last.stairs_ascended, last.stairs_descended) == ((1, 0) if rise > 0 else (0, 1))
+
+
 def test_a_paused_run_continues_identically():
     first = run_plant("drake", 30, walker=ComputedTorqueWalker())
     continuation = first["inputs"][20:]
