@@ -4,7 +4,8 @@ Both backends walk the same 3 s of flat ground in closed loop with the computed-
 walker (components/reference_gait.py), in the same process, one after the other; only
 `Plant.do_step` is timed (not the walker, not set_inputs/get_outputs). Each backend runs
 --repeats walks; the figures are over all their macro steps: median, p90 and max, and the
-median of the single-support steps, the double-support steps and the steps with an event.
+median of the single-support steps, the double-support steps and the steps with a located event
+(a touchdown here; requested lift-offs happen at a step's start and are not counted as events).
 
 With --study, the Drake backend is also run under other integrator settings (target accuracy and
 step cap), each compared with the hand run (largest state difference, event-time difference).
@@ -31,7 +32,10 @@ STEPS = 100  # 3 s of 30 ms macro steps
 def _figures(records: list[dict]) -> dict:
     times, single, double, with_event = [], [], [], []
     for record in records:
-        event_steps = {int(np.floor(event.time / 0.03 + 1e-9)) for event in record["events"]}
+        # steps with a located event (a witness zero: touchdown, lift-off by force, fall); a
+        # requested lift-off happens at a step's start and costs nothing to locate
+        event_steps = {int(np.floor(event.time / 0.03 + 1e-9)) for event in record["events"]
+                       if event.kind != "lift_off_request"}
         for n, wall in enumerate(record["step_wall_s"]):
             ms = 1e3 * wall
             times.append(ms)
@@ -111,7 +115,7 @@ def main(argv=None) -> int:
         f = result[name]
         print(f"{name:5s}  median {f['median_ms']:7.2f} ms  p90 {f['p90_ms']:7.2f}  max "
               f"{f['max_ms']:7.2f}  | single {f['single_support_median_ms']:6.2f}  double "
-              f"{f['double_support_median_ms']:6.2f}  event steps {f['event_step_median_ms']:6.2f}"
+              f"{f['double_support_median_ms']:6.2f}  touchdown steps {f['event_step_median_ms']:6.2f}"
               f"  | 3 s walk {f['walk_s']:.2f} s")
     print(f"drake / hand (median): {result['drake_over_hand_median']:.1f}")
     if args.study:
