@@ -41,7 +41,7 @@ from cosim.issues import ConfigError, Issue
 DEFAULT_MACRO_STEP_S = 0.030
 ALGORITHMS = ("gauss-seidel", "jacobi")
 
-TOP_LEVEL_KEYS = ("name", "description", "start_time", "stop_time", "macro_step", "algorithm",
+TOP_LEVEL_KEYS = ("extends", "name", "description", "start_time", "stop_time", "macro_step", "algorithm",
                   "order", "connections", "record", "instances", "stop_when")
 INSTANCE_KEYS = ("component", "parameters", "inputs")
 STOP_KEYS = ("port", "above", "below", "reason")
@@ -120,6 +120,37 @@ class SystemConfig:
         if stop_time is not None:
             changes["stop_time"] = stop_time
         return replace(self, **changes)
+
+
+def merge_config(base: Mapping[str, Any], child: Mapping[str, Any]) -> dict:
+    """`child` over `base`: tables merge key by key (recursively), any other value replaces."""
+    merged = dict(base)
+    for key, value in child.items():
+        if isinstance(value, Mapping) and isinstance(merged.get(key), Mapping):
+            merged[key] = merge_config(merged[key], value)
+        else:
+            merged[key] = value
+    return merged
+
+
+def read_config_file(path: str | Path, _chain: tuple[Path, ...] = ()) -> dict:
+    """A config file's dict with its `extends = "base.toml"` chain resolved (relative paths are
+    relative to the extending file). Scenario configs use it to change only what differs."""
+    path = Path(path)
+    data = read_toml(path)
+    base_name = data.pop("extends", None)
+    if base_name is None:
+        return data
+    if not isinstance(base_name, str):
+        raise ConfigError([Issue("error", f"extends needs a file name, got {base_name!r}",
+                                 file=str(path), where="extends")],
+                          headline=f"{path}: cannot read the system config")
+    base_path = (path.parent / base_name).resolve()
+    if base_path in _chain or base_path == path.resolve():
+        raise ConfigError([Issue("error", f"extends loops back to {base_path}", file=str(path),
+                                 where="extends")],
+                          headline=f"{path}: cannot read the system config")
+    return merge_config(read_config_file(base_path, (*_chain, path.resolve())), data)
 
 
 def read_toml(path: str | Path) -> dict:
@@ -316,5 +347,5 @@ def load_config(source: "str | Path | Mapping[str, Any] | SystemConfig",
         return source, []
     if isinstance(source, (str, Path)):
         path = Path(source)
-        return parse_config(read_toml(path), file=str(path), base_dir=path.resolve().parent)
+        return parse_config(read_config_file(path), file=str(path), base_dir=path.resolve().parent)
     return parse_config(source, file="<config>", base_dir=base_dir)
