@@ -364,6 +364,31 @@ def test_torso_scaling_reaches_the_drake_model():
     assert compare_records(nominal, drake)["state_error"] > 1e-3
 
 
+def test_a_drake_integration_error_becomes_a_numerical_failure_fall():
+    plant = Plant("plant")
+    plant.set_parameters({"backend": "drake"})
+    plant.initialize(0.0)
+    backend = plant.backend
+
+    class FailingSimulator:
+        def __init__(self, simulator):
+            self.simulator = simulator
+
+        def Initialize(self):
+            self.simulator.Initialize()
+
+        def AdvanceTo(self, t):
+            raise RuntimeError("simulated step-size failure")
+
+    backend.simulator = FailingSimulator(backend.simulator)
+    plant.do_step(0.0, 0.03)
+    state = plant.hybrid_state
+    assert state.fallen and state.fall_reason.startswith("numerical failure: integration error")
+    assert "simulated step-size failure" in plant.get_output("fall_reason")
+    plant.do_step(0.03, 0.03)  # a fallen plant only advances time
+    assert plant.hybrid_state.time == pytest.approx(0.06) and plant.hybrid_state.theta == state.theta
+
+
 def test_a_robot_of_another_geometry_is_refused():
     check_robot_matches_model(RobotParameters())
     check_robot_matches_model(RobotParameters().with_torso_scaled(1.3, 1.3))
