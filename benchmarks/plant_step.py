@@ -1,6 +1,7 @@
 """Cost of the Plant's 30 ms macro step along the reference walk (plant time only).
 
     .venv/bin/python benchmarks/plant_step.py [--duration 8] [--backend hand] [--set name=value ...]
+    .venv/bin/python benchmarks/plant_step.py --both-backends [--duration 8]   (hand and drake)
 
 Prints the median, p90 and max wall time of `Plant.do_step` (the walker's own time excluded)
 over a flat-ground walk of the computed-torque reference walker, and the number of events.
@@ -42,10 +43,26 @@ def measure(duration: float = 8.0, parameters: dict | None = None, step: float =
             "touchdowns": outputs["step_count"], "fallen": outputs["fallen"]}
 
 
+def measure_backends(duration: float = 8.0, parameters: dict | None = None) -> dict:
+    """`measure` for the hand and the Drake backend one after the other in this process (same
+    walk, same parameters otherwise), with the ratio of their medians. A 2-step warm-up of each
+    keeps the one-off set-up (CasADi functions, Drake parsing) out of the figures.
+    benchmarks/drake_plant_step.py has the Drake backend's breakdown and settings study."""
+    results = {}
+    for backend in ("hand", "drake"):
+        chosen = {**(parameters or {}), "backend": backend}
+        measure(0.06, chosen)
+        results[backend] = measure(duration, chosen)
+    results["drake_over_hand_median"] = results["drake"]["median_ms"] / results["hand"]["median_ms"]
+    return results
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--duration", type=float, default=8.0)
     parser.add_argument("--set", action="append", default=[], metavar="NAME=VALUE")
+    parser.add_argument("--both-backends", action="store_true",
+                        help="measure the hand and the Drake backend side by side")
     args = parser.parse_args()
     parameters = {}
     for item in args.set:
@@ -54,6 +71,9 @@ def main() -> None:
             parameters[name] = ast.literal_eval(value)
         except (ValueError, SyntaxError):
             parameters[name] = value
+    if args.both_backends:
+        print(json.dumps(measure_backends(args.duration, parameters), indent=2))
+        return
     print(json.dumps(measure(args.duration, parameters), indent=2))
 
 
