@@ -30,8 +30,8 @@ from components.plant_backend import (DOUBLE_SUPPORT, SINGLE_SUPPORT, HybridEven
                                       IntegrationSettings, PlantSnapshot, StepReport,
                                       relabel_torques)
 from components.plant_checks import (CheckSettings, ContactSample, assumption_margins,
-                                     classify_landing, describe_violation, impulse_violation,
-                                     min_margin, violated, zmp_margin)
+                                     classify_landing, describe_violation, fall_reason,
+                                     impulse_violation, min_margin, violated, zmp_margin)
 from components.robot import TORSO, RobotParameters
 from components.terrain import Terrain
 
@@ -322,10 +322,7 @@ class HandDerivedBackend:
 
     # -- discrete transitions --------------------------------------------------------------------
     def _reason(self, names, sample) -> str:
-        reason = describe_violation(names[0], sample, self.terrain, self.checks)
-        if len(names) > 1:
-            reason += f" (also violated: {', '.join(names[1:])})"
-        return reason
+        return fall_reason(names, sample, self.terrain, self.checks)
 
     def _fall(self, s: HybridState, reason: str, report: StepReport) -> HybridState:
         report.events.append(HybridEvent(s.time, "fall", reason))

@@ -154,6 +154,16 @@ def min_margin(margins: dict[str, float]) -> float:
     return value if not any(math.isnan(v) for v in margins.values()) else -math.inf
 
 
+def fall_reason(names: list[str], sample: ContactSample, terrain: Terrain,
+                settings: CheckSettings) -> str:
+    """The fall reason for the violated margins `names` (most fundamental first): the first one
+    described, the others listed. Both backends word their falls with it."""
+    reason = describe_violation(names[0], sample, terrain, settings)
+    if len(names) > 1:
+        reason += f" (also violated: {', '.join(names[1:])})"
+    return reason
+
+
 def describe_violation(name: str, sample: ContactSample, terrain: Terrain,
                        settings: CheckSettings) -> str:
     """A fall reason naming what failed, where and when."""

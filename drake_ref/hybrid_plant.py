@@ -70,8 +70,8 @@ from pydrake.systems.framework import (BasicVector, EventStatus, LeafSystem,
 from components.plant_backend import (DOUBLE_SUPPORT, SINGLE_SUPPORT, HybridEvent,
                                       relabel_torques)
 from components.plant_checks import (CheckSettings, ContactSample, assumption_margins,
-                                     classify_landing, describe_violation, impulse_violation,
-                                     min_margin, violated)
+                                     classify_landing, describe_violation, fall_reason,
+                                     impulse_violation, min_margin, violated)
 from components.terrain import Terrain
 from drake_ref import coordinates
 from drake_ref.reference import (LINK_NAMES, SWING_ANKLE_IN_SHANK, check_coordinate_order,
@@ -507,13 +507,8 @@ class DrakeHybridBiped(LeafSystem):
 
     # ---- discrete transitions on a working state ----------------------------------------------
 
-    def _reason(self, names: list[str], sample: ContactSample) -> str:
-        """The fall reason for violated margins `names` (most fundamental first), worded like the
-        hand backend's: the first one described, the others listed."""
-        reason = describe_violation(names[0], sample, self.terrain, self.checks)
-        if len(names) > 1:
-            reason += f" (also violated: {', '.join(names[1:])})"
-        return reason
+    def _reason(self, names, sample) -> str:
+        return fall_reason(names, sample, self.terrain, self.checks)
 
     def _fall(self, working: _Working, reason: str) -> None:
         working.new_events.append(HybridEvent(working.time, "fall", reason))
