@@ -22,12 +22,14 @@ tasks are then met with the remaining four torques.
 
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from components.biped_model import ACTUATION_MATRIX, BipedModel
+from components.component import Component, Port, vector_ports
 from components.robot import RobotParameters
 
 SINGLE, DOUBLE = 0, 1
@@ -301,3 +303,45 @@ def walk(plant, walker=None, duration: float = 3.0, step: float = 0.03, start_ti
         if outputs["fallen"]:
             break
     return record
+
+
+class ReferenceWalker(Component):
+    """The computed-torque walker as a co-simulation component (a test and data-collection tool
+    for flat ground, NOT the product's controller; `configs/examples/reference_walker.toml`).
+
+    Inputs: the plant outputs it reads (theta[i], theta_dot[i], phase, stance_leg, step_count,
+    stance and swing tips). Outputs: u[1..5] (N.m) and lift_off_request, computed from the inputs
+    at the END of each step (Gauss-Seidel after the plant: they drive the plant's next step).
+    """
+
+    signal_ports = (
+        *vector_ports("theta", 5, "input", "rad", "absolute link angle"),
+        *vector_ports("theta_dot", 5, "input", "rad/s", "absolute link angular velocity"),
+        Port("phase", "input", "Integer", "", 1, "0 single, 1 double support", 0, 1),
+        Port("stance_leg", "input", "Integer", "", 0, "physical leg in stance", 0, 1),
+        Port("step_count", "input", "Integer", "", 0, "touchdowns so far", 0),
+        *(Port(name, "input", "Real", unit, 0.0, name.replace("_", " "))
+          for name, unit in (("stance_tip_x", "m"), ("stance_tip_z", "m"), ("swing_tip_x", "m"),
+                             ("swing_tip_z", "m"), ("swing_tip_vz", "m/s"))),
+        *vector_ports("u", 5, "output", "N.m", "joint torque"),
+        Port("lift_off_request", "output", "Boolean", "", False, "end double support now"),
+    )
+
+    def _initialize(self, start_time: float) -> None:
+        self.walker = ComputedTorqueWalker()
+        self._command(start_time)
+
+    def _do_step(self, current_time: float, step_size: float) -> None:
+        self._command(current_time + step_size)
+
+    def _command(self, time: float) -> None:
+        u, request = self.walker(time, {**self.inputs, "fallen": False})
+        for i in range(5):
+            self.outputs[f"u[{i + 1}]"] = float(u[i])
+        self.outputs["lift_off_request"] = bool(request)
+
+    def _get_state(self):
+        return copy.deepcopy(self.walker.__dict__)
+
+    def _set_state(self, internal) -> None:
+        self.walker.__dict__.update(copy.deepcopy(internal))
