@@ -19,7 +19,8 @@ import numpy as np
 from components.biped_model import BipedModel, relabel
 from components.component import Component, Port, vector_ports
 from components.controller.lift_off import DoubleSupportState, lift_off_requested
-from components.controller.ocp import DOUBLE_SUPPORT, LAYOUT, SINGLE_SUPPORT, PhaseOcp
+from components.controller.ocp import (DOUBLE_SUPPORT, LAYOUT, SINGLE_SUPPORT, PhaseOcp,
+                                       touchdown_maps)
 from components.controller.settings import NmpcSettings
 from components.controller.solver import (STATUS_FAILED, STATUS_LATE, STATUS_NOT_CONVERGED,
                                           STATUS_OK, make_solver)
@@ -63,7 +64,7 @@ class Nmpc:
     def reset(self) -> None:
         self.terrain = TerrainView(self.settings, self.robot.foot_length_m)
         self.memory = {
-            "phase": None, "stance_x": None, "w": None, "lam": None, "fallback": [],
+            "phase": None, "stance_x": None, "w": None, "lam": None,
             "swing_start_z": None, "dsp_elapsed": 0.0, "failures": 0, "solve_ms": [],
         }
 
@@ -102,23 +103,19 @@ class Nmpc:
         terrain = self.terrain.parameters(reading, swing_start_z, points["hip"][1], front_z)
         terrain.update(v_ref=st.com_velocity_reference_mps, w_v=st.com_velocity_weight,
                        w_f=st.foothold_weight, xi_offset=st.foothold_offset_m,
-                       w_td=st.touchdown_weight, lift_flag=0.0, td_flag=0.0)
+                       w_td=st.touchdown_weight, lift_flag=0.0, td_enable=1.0)
         if phase == SINGLE_SUPPORT:
-            terrain["lift_flag"], terrain["td_flag"] = self._swing_flags(theta, theta_dot, reading,
-                                                                         terrain)
+            terrain["lift_flag"] = self._lift_flag(theta, theta_dot, reading)
         return LAYOUT.pack(theta, theta_dot, p, terrain)
 
-    def _swing_flags(self, theta, theta_dot, reading, terrain) -> tuple[float, float]:
-        """(lift_flag, td_flag): the swing foot rests on a tread now; it may touch down this step."""
+    def _lift_flag(self, theta, theta_dot, reading) -> float:
+        """1.0 when the swing foot rests on a tread behind the stance foot (just lifted off)."""
         ankle = self.model.points(theta)["ankle_swing"]
         velocity = self.model.swing_ankle_jacobian(theta) @ theta_dot
         tread = self.terrain.tread_below(reading.stance_x + ankle[0])
         resting = tread is not None and (reading.stance_z + ankle[1] - tread.z) < 2e-3 \
             and abs(velocity[1]) < 0.05 and ankle[0] < 0.0
-        height = ankle[1] - terrain["dest_z"]
-        reach = max(0.0, -velocity[1]) * self.settings.dt * 1.5 + 0.01
-        landing = ankle[0] > 0.0 and height <= reach
-        return float(resting), float(landing)
+        return float(resting)
 
     def step(self, theta, theta_dot, phase: int, reading: StairReading,
              model_p: np.ndarray | None = None) -> ControlOutput:
@@ -210,6 +207,12 @@ class Nmpc:
             hold = mem.get("last_u") if phase == DOUBLE_SUPPORT else None
             guess, lam = ocp.initial_guess(theta, theta_dot, P, hold), None
             solver = self.cold_solvers[phase]
+        if phase == SINGLE_SUPPORT:
+            # the touchdown maps: at the measured state and at the guess's prediction of node 1
+            values = ocp.evaluate(guess, P)
+            q1 = np.asarray(values[1])[:, 1]
+            v1 = np.asarray(values[2])[:, 1]
+            P[LAYOUT.slices["touchdown"]] = touchdown_maps(self.model, theta, theta_dot, q1, v1)
         self.last_problem = (phase, P, guess, lam)  # for diagnostics only (not part of the state)
         result = solver.solve(P, guess, lam)
         status = result.status
@@ -223,14 +226,18 @@ class Nmpc:
         if plan is not None:
             mem["w"], mem["lam"] = result.w, result.lam_g
             u = plan["u"][:, 0]
-            mem["fallback"] = [plan["u"][:, k].tolist() for k in range(1, st.Np)]
         else:
+            # fallback: the shifted previous plan, applied as its ACCELERATIONS through the
+            # inverse dynamics at the measured state (its stored torques belong to the predicted
+            # state and are inconsistent with the present one)
             mem["failures"] += 1
-            if mem["fallback"] and continuing:
-                u = np.asarray(mem["fallback"].pop(0))
+            if continuing:
+                values = ocp.evaluate(guess, P)
+                u = np.asarray(values[0])[:, 0]
+                mem["w"] = guess
             else:
                 u = np.asarray(mem.get("last_u") or np.zeros(5))
-            mem["w"] = ocp.shifted(mem["w"]) if continuing else None
+                mem["w"] = None
             mem["lam"] = None
             if status not in (STATUS_FAILED, STATUS_LATE):
                 status = STATUS_FAILED

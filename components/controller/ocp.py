@@ -49,8 +49,52 @@ TERRAIN_NAMES = (
     "w_f", "xi_offset",  # the foothold term: swing heel -> capture point + offset on the tread
     "w_td",  # the touchdown term: linear in the swing heel's height above the destination
     "lift_flag",  # 1: the swing foot rests on its tread now (it may not be pressed into it)
-    "td_flag",  # 1: touchdown may happen within this step (u_0 must suit the double support)
+    "td_enable",  # 1: the touchdown-compatibility rows are on (smoothly, as the heel nears its tread)
 )
+
+
+#: touchdown maps (see `touchdown_maps`): per node 0 and 1 the 4x5 matrix and 4-vector giving
+#: (front Fx, front Fz, rear Fx, rear Fz) of the double support under u_0; for node 1 also the
+#: impulse map (2x5) and the torso's post-impact velocity row (1x5), both acting on v_1
+TOUCHDOWN_MAP_SIZE = 2 * (20 + 4) + 10 + 5
+
+
+def touchdown_maps(model, theta0, theta_dot0, theta1, theta_dot1) -> np.ndarray:
+    """The touchdown maps as one vector (numeric; `model` is a BipedModel).
+
+    An impact at (q, v) gives v+ = Pi v and the impulse Gamma v (pinned-model map (4)); the double
+    support at (q, v+) under a held torque u gives the front force lambda and the rear foot's force
+    F linearly: (lambda, F) = M u + m, from its KKT system."""
+    parts = []
+    maps = {}
+    for node, (q, v) in enumerate(((theta0, theta_dot0), (theta1, theta_dot1))):
+        q = np.asarray(q, float)
+        v = np.asarray(v, float)
+        D, bias, J, jdot_v, Jc, jcdot_v = model._terms(q, v)
+        Dinv_Jt = np.linalg.solve(D, J.T)
+        gamma = -np.linalg.solve(J @ Dinv_Jt, J)  # impulse = gamma @ v
+        pi = np.eye(5) + Dinv_Jt @ gamma  # v+ = pi @ v
+        v_plus = pi @ v
+        D, bias, J, jdot_v, Jc, jcdot_v = model._terms(q, v_plus)
+        kkt = np.zeros((7, 7))
+        kkt[:5, :5], kkt[:5, 5:], kkt[5:, :5] = D, -J.T, J
+        rhs_u = np.vstack([model.actuation_matrix, np.zeros((2, 5))])
+        rhs_0 = np.concatenate([-bias.ravel(), -jdot_v.ravel()])
+        sol_u = np.linalg.solve(kkt, rhs_u)  # (7, 5)
+        sol_0 = np.linalg.solve(kkt, rhs_0)  # (7,)
+        mass = model.total_mass
+        gvec = np.array([0.0, -model.parameters.gravity_mps2])
+        # front force lambda = sol[5:7]; rear force = m (Jc a + jcdot v - g) - lambda
+        lam_u, lam_0 = sol_u[5:7], sol_0[5:7]
+        rear_u = mass * (Jc @ sol_u[:5]) - lam_u
+        rear_0 = mass * (Jc @ sol_0[:5] + jcdot_v.ravel() - gvec) - lam_0
+        matrix = np.vstack([lam_u, rear_u])
+        offset = np.concatenate([lam_0, rear_0])
+        parts += [matrix.ravel(), offset]
+        maps[node] = (gamma, pi)
+    gamma1, pi1 = maps[1]
+    parts += [gamma1.ravel(), pi1[2]]
+    return np.concatenate(parts)
 
 
 class ParameterLayout:
@@ -60,13 +104,16 @@ class ParameterLayout:
         self.slices: dict[str, slice] = {}
         offset = 0
         for name, size in (("theta", 5), ("theta_dot", 5), ("model", PARAMETER_VECTOR_SIZE),
-                           *((n, 1) for n in TERRAIN_NAMES)):
+                           *((n, 1) for n in TERRAIN_NAMES), ("touchdown", TOUCHDOWN_MAP_SIZE)):
             self.slices[name] = slice(offset, offset + size)
             offset += size
         self.size = offset
 
-    def pack(self, theta, theta_dot, model, terrain: dict[str, float]) -> np.ndarray:
+    def pack(self, theta, theta_dot, model, terrain: dict[str, float],
+             touchdown: np.ndarray | None = None) -> np.ndarray:
         vector = np.zeros(self.size)
+        if touchdown is not None:
+            vector[self.slices["touchdown"]] = touchdown
         vector[self.slices["theta"]] = theta
         vector[self.slices["theta_dot"]] = theta_dot
         vector[self.slices["model"]] = model
@@ -246,11 +293,13 @@ class PhaseOcp:
         slack_td = ca.SX.sym("t", 0 if double else N)
         # touchdown compatibility (single support): post-impact velocity, impulse, DSP acceleration
         # and front force at node 1 under the held torque u_0
-        compat = ca.SX.sym("c", 0 if double else 28)
+        compat = ca.SX.sym("c", 0)  # (touchdown block now uses numeric maps: no variables)
+        # the end of the first interval under the held u_0: accelerations (and front force)
+        end0 = ca.SX.sym("e", 7 if double else 5)
         blocks = [acc.reshape((-1, 1))]
         if double:
             blocks.append(lam.reshape((-1, 1)))
-        blocks += [slack_zmp, slack_soft, slack_td, compat]
+        blocks += [slack_zmp, slack_soft, slack_td, compat, end0]
         w = ca.vertcat(*blocks)
         self.index = {"a": (0, 5 * N)}
         offset = 5 * N
@@ -261,7 +310,8 @@ class PhaseOcp:
         self.index["sigma"] = (offset + N, offset + 2 * N)
         self.index["t"] = (offset + 2 * N, offset + 2 * N + slack_td.numel())
         self.index["c"] = (self.index["t"][1], self.index["t"][1] + compat.numel())
-        nw = self.index["c"][1]
+        self.index["e"] = (self.index["c"][1], self.index["c"][1] + end0.numel())
+        nw = self.index["e"][1]
 
         # states (eliminated)
         q = [par["theta"]]
@@ -281,6 +331,23 @@ class PhaseOcp:
             ubg.extend(np.broadcast_to(high, (n,)).tolist())
             info.append(ConstraintBlock(name, start, start + n, index, soft))
 
+        def stage(name, expr, low, high, k, hard=None):
+            """A physical constraint of stage k. Hard at the start of stage 0 (the torque applied
+            now; these rows are linear in a_0, lambda_0 and jointly feasible); softened by the L1
+            slack of node max(k, 1) otherwise (a linearisation far from the solution may be
+            incompatible with move blocking)."""
+            if hard if hard is not None else k == 0:
+                add(name, expr, low, high, k)
+                return
+            sig = slack_soft[max(k, 1) - 1]
+            expr = ca.vec(expr)
+            if np.isfinite(low) and np.isfinite(high) and low != high:
+                add(name, ca.vertcat(expr - low, high - expr) + sig, 0.0, np.inf, k, soft=True)
+            elif np.isfinite(low):
+                add(name, expr + sig, low, np.inf, k, soft=True)
+            else:
+                add(name, expr - sig, -np.inf, high, k, soft=True)
+
         residuals = []
         exp_terms = []
         torques, cops, forces, zmp_errors = [], [], [], []
@@ -292,17 +359,17 @@ class PhaseOcp:
             fx, fz = force[0], force[1]
             torques.append(u)
             forces.append(force)
-            add("torque", u / tau_max, -1.0, 1.0, k)
+            stage("torque", u / tau_max, -1.0, 1.0, k)
             margin = st.cop_margin_m
             # CoP of the stance (rear) foot inside [x_b + m, x_b + w - m]:  x_cop = x_b - u1/Fz
-            add("cop_heel", (u[0] + margin * fz) / weight, -np.inf, 0.0, k)
-            add("cop_toe", (u[0] + (w_foot - margin) * fz) / weight, 0.0, np.inf, k)
+            stage("cop_heel", (u[0] + margin * fz) / weight, -np.inf, 0.0, k)
+            stage("cop_toe", (u[0] + (w_foot - margin) * fz) / weight, 0.0, np.inf, k)
             mu = st.friction_coefficient
-            add("friction", ca.vertcat(mu * fz - fx, mu * fz + fx) / weight, 0.0, np.inf, k)
+            stage("friction", ca.vertcat(mu * fz - fx, mu * fz + fx) / weight, 0.0, np.inf, k)
             if double:
-                add("normal_force", fz / weight, 0.0, np.inf, k)
-                add("front_normal_force", lam[1, k] / weight, st.front_min_force_fraction, np.inf, k)
-                add("front_friction", ca.vertcat(mu * lam[1, k] - lam[0, k],
+                stage("normal_force", fz / weight, 0.0, np.inf, k)
+                stage("front_normal_force", lam[1, k] / weight, st.front_min_force_fraction, np.inf, k)
+                stage("front_friction", ca.vertcat(mu * lam[1, k] - lam[0, k],
                                                  mu * lam[1, k] + lam[0, k]) / weight, 0.0, np.inf, k)
                 jac = self.model.swing_ankle_jacobian(q[k], p)
                 jdv = self.model.swing_ankle_jdot_v(q[k], v[k], p)
@@ -311,18 +378,37 @@ class PhaseOcp:
                 error = (-u[0] - 0.5 * w_foot * fz) / weight
                 cop = -u[0] / ca.fmax(fz, 1e-3 * weight)
             else:
-                add("normal_force", fz / weight, st.min_normal_force_fraction, np.inf, k)
+                stage("normal_force", fz / weight, st.min_normal_force_fraction, np.inf, k)
                 cop = -u[0] / fz
                 error = cop - 0.5 * w_foot
-            # the plant holds u_k over the whole interval: check the foot at its end as well
-            # (force from the end state with the interval's acceleration)
-            end_force = self.model.stance_ground_force(q[k + 1], v[k + 1], acc[:, k], lam[:, k], p)
-            add("cop_heel_end", (u[0] + margin * end_force[1]) / weight, -np.inf, 0.0, k)
-            add("cop_toe_end", (u[0] + (w_foot - margin) * end_force[1]) / weight, 0.0, np.inf, k)
-            add("friction_end", ca.vertcat(mu * end_force[1] - end_force[0],
-                                           mu * end_force[1] + end_force[0]) / weight, 0.0, np.inf, k)
+            # the plant holds u_k over the whole interval: check the feet at its end as well. For
+            # k = 0 with the end state's true accelerations under u_0 (auxiliary variables e);
+            # for the predicted stages with the interval's acceleration.
+            if k == 0:
+                acc_end = end0[0:5]
+                lam_end = end0[5:7] if double else ca.SX.zeros(2)
+                add("end_dynamics", (self.model.inverse_dynamics(q[1], v[1], acc_end, lam_end, p)
+                                     - u) / tau_max, 0.0, 0.0, 0)
+                if double:
+                    add("end_closure", self.model.swing_ankle_jacobian(q[1], p) @ acc_end
+                        + self.model.swing_ankle_jdot_v(q[1], v[1], p), 0.0, 0.0, 0)
+                    add("front_normal_force_end", lam_end[1] / weight + slack_soft[0],
+                        st.front_min_force_fraction, np.inf, 0, soft=True)
+                    add("front_friction_end", ca.vertcat(mu * lam_end[1] - lam_end[0],
+                                                         mu * lam_end[1] + lam_end[0]) / weight
+                        + slack_soft[0], 0.0, np.inf, 0, soft=True)
+            else:
+                acc_end, lam_end = acc[:, k], lam[:, k]
+            end_force = self.model.stance_ground_force(q[k + 1], v[k + 1], acc_end, lam_end, p)
+            stage("cop_heel_end", (u[0] + margin * end_force[1]) / weight, -np.inf, 0.0, k, False)
+            stage("cop_toe_end", (u[0] + (w_foot - margin) * end_force[1]) / weight, 0.0, np.inf, k,
+                  False)
+            stage("friction_end", ca.vertcat(mu * end_force[1] - end_force[0],
+                                             mu * end_force[1] + end_force[0]) / weight, 0.0, np.inf,
+                  k, False)
             if not double:
-                add("normal_force_end", end_force[1] / weight, st.min_normal_force_fraction, np.inf, k)
+                stage("normal_force_end", end_force[1] / weight, st.min_normal_force_fraction,
+                      np.inf, k, False)
             cops.append(cop)
             zmp_errors.append(error)
             add("zmp_slack", ca.vertcat(slack_zmp[k] - error, slack_zmp[k] + error), 0.0, np.inf, k)
@@ -334,14 +420,13 @@ class PhaseOcp:
 
         if not double:
             for node in (0, 1):
-                self._touchdown_compatibility(add, q[node], v[node], torques[0],
-                                              compat[14 * node:14 * node + 14], par, p, weight,
-                                              node)
+                self._touchdown_compatibility(add, q[node], v[node], torques[0], par, p, weight,
+                                              node, slack_soft[0])
             # lift start: the resting swing foot may only be accelerated upwards
             jac0 = self.model.swing_ankle_jacobian(q[0], p)
             jdv0 = self.model.swing_ankle_jdot_v(q[0], v[0], p)
             lift_acc = (jac0 @ acc[:, 0] + jdv0)[1]
-            add("lift_start", lift_acc + 100.0 * (1.0 - par["lift_flag"]), 0.0, np.inf, 0)
+            add("lift_start", lift_acc + 100.0 * (1.0 - par["lift_flag"]), 0.0, np.inf, 0)  # linear
 
         # node (state) constraints, softened by the per-node L1 slack sigma_k
         low_deg = np.array(st.theta_min_deg, dtype=float)
@@ -385,7 +470,7 @@ class PhaseOcp:
 
         residuals.append(ca.vertcat(*progress))
         residual = ca.vertcat(*residuals)
-        soft_weight = 1e4
+        soft_weight = 1e5
         objective = (ca.sumsqr(residual) + ca.sum1(ca.vertcat(*exp_terms))
                      + soft_weight * ca.sum1(slack_soft))
         if not double:
@@ -434,48 +519,49 @@ class PhaseOcp:
             ["u", "q", "v", "force", "lam", "cop", "zmp_error", "cost", "lyapunov", "torque_cost",
              "soft_violation", "g"])
 
-    def _touchdown_compatibility(self, add, q1, v1, u0, c, par, p, weight, node):
+    def _touchdown_compatibility(self, add, qn, vn, u0, par, p, weight, node, sig):
         """If the swing foot touched down at `node` (0: now, 1: at the end of this step), the plant
         would hold u_0 in the double support that follows the impact (4): the impulse must push
         into the ground inside the friction cone, and under u_0 the front normal force must stay
-        >= 0 and the rear CoP inside its foot; the torso must not be sent out of its bounds.
+        above a margin, both feet inside their friction cones and the rear CoP inside its foot;
+        the torso must not be sent out of its bounds by the post-impact velocity.
 
-        c = [v_plus (5), impulse (2), a_dsp (5), lambda_dsp (2)], defined by equality constraints
-        (impact: D (v+ - v) = J' P, J v+ = 0; double support: ID(q, v+, a, lambda) = u_0,
-        J a + Jdot v+ = 0); the inequalities are switched off (relaxed) unless td_flag = 1. At
-        node 0 everything but u_0 is measured, so these rows are linear in the decisions, and the
-        impulse rows (which no decision changes) are left out."""
+        The impact and the double support's forces are linear maps (`touchdown_maps`, numeric
+        parameters): (lambda, F_rear) = M_n u_0 + m_n; at node 1 the impulse Gamma v_1 and the
+        torso's post-impact velocity pi v_1, with the maps evaluated at the previous plan's
+        prediction of node 1 (at node 0 they are exact: the measured state). The rows switch on
+        smoothly as the heel comes within ~2 cm of the destination tread ahead of the stance
+        ankle (td_enable = 0 switches them off) and are softened by sigma_1."""
         st = self.settings
-        v_plus, impulse, a_d, lam_d = c[0:5], c[5:7], c[7:12], c[12:14]
-        mass = self.model.mass_matrix(q1, p)
-        jac = self.model.swing_ankle_jacobian(q1, p)
-        add("td_impact", ca.vertcat(mass @ (v_plus - v1) - jac.T @ impulse, jac @ v_plus), 0.0, 0.0,
-            node)
-        u_d = self.model.inverse_dynamics(q1, v_plus, a_d, lam_d, p)
-        add("td_dynamics", ca.vertcat((u_d - u0) / st.torque_limit_nm,
-                                      jac @ a_d + self.model.swing_ankle_jdot_v(q1, v_plus, p)),
-            0.0, 0.0, node)
-        off = 10.0 * (1.0 - par["td_flag"])
+        maps = par["touchdown"]
+        base = 24 * node
+        matrix = ca.reshape(maps[base:base + 20], 5, 4).T  # row-major 4x5
+        offset = maps[base + 20:base + 24]
+        forces = matrix @ u0 + offset
+        lam_x, lam_z, rear_x, rear_z = forces[0], forces[1], forces[2], forces[3]
+        heel = self.model.points(qn, p)[:, 4]
+        height = heel[1] - par["dest_z"]
+        ramp = 0.5 * (1.0 + ca.tanh((height - 0.015) / 0.005))  # 0 below ~1 cm, 1 above ~2 cm
+        active = par["td_enable"] * logistic(heel[0], st.switch_width_m) * (1.0 - ramp)
+        # relaxed by up to 3 weight units when inactive, quadratically (tight once active)
+        off = 3.0 * (1.0 - active) ** 2 + sig
         mu = st.friction_coefficient
-        force = self.model.stance_ground_force(q1, v_plus, a_d, lam_d, p)
-        momentum = weight * 0.1  # N s scale of the impulse
-        front_rows = [lam_d[1] / weight - st.touchdown_force_margin,
-                      (mu * lam_d[1] - lam_d[0]) / weight, (mu * lam_d[1] + lam_d[0]) / weight]
-        if node > 0:
-            front_rows += [impulse[1] / momentum, (mu * impulse[1] - impulse[0]) / momentum,
-                           (mu * impulse[1] + impulse[0]) / momentum]
-        add("td_front_force", ca.vertcat(*front_rows) + off, 0.0, np.inf, node)
-        # the impact changes the torso's velocity: keep it inside its bounds a little while
-        low, high = np.deg2rad(st.theta_min_deg[2]), np.deg2rad(st.theta_max_deg[2])
-        torso_ahead = q1[2] + st.torso_lookahead_s * v_plus[2]
-        if node > 0:
-            add("td_torso", ca.vertcat(torso_ahead - low, high - torso_ahead) + off, 0.0, np.inf,
-                node)
+        rows = [lam_z / weight - st.touchdown_force_margin,
+                (mu * lam_z - lam_x) / weight, (mu * lam_z + lam_x) / weight]
         margin = st.cop_margin_m
-        add("td_rear_cop", ca.vertcat(-(u0[0] + margin * force[1]),
-                                      u0[0] + (self.foot_length - margin) * force[1],
-                                      mu * force[1] - force[0], mu * force[1] + force[0]) / weight
-            + off, 0.0, np.inf, node)
+        rows += [-(u0[0] + margin * rear_z) / weight,
+                 (u0[0] + (self.foot_length - margin) * rear_z) / weight,
+                 (mu * rear_z - rear_x) / weight, (mu * rear_z + rear_x) / weight]
+        if node > 0:
+            gamma = ca.reshape(maps[48:58], 5, 2).T
+            impulse = gamma @ vn
+            momentum = weight * 0.1  # N s scale of the impulse
+            rows += [impulse[1] / momentum, (mu * impulse[1] - impulse[0]) / momentum,
+                     (mu * impulse[1] + impulse[0]) / momentum]
+            low, high = np.deg2rad(st.theta_min_deg[2]), np.deg2rad(st.theta_max_deg[2])
+            torso_ahead = qn[2] + st.torso_lookahead_s * ca.dot(maps[58:63], vn)
+            rows += [torso_ahead - low, high - torso_ahead]
+        add("td_compatibility", ca.vertcat(*rows) + off, 0.0, np.inf, node, soft=True)
 
     def foothold_error(self, q, v, p, terrain):
         """(how far the swing heel is ahead of its target x, its height above the destination tread).
@@ -509,13 +595,14 @@ class PhaseOcp:
         if "lam" in self.index:
             lo, hi = self.index["lam"]
             out["lam"] = w[lo:hi].reshape(N, 2).T
-        for name in ("s", "sigma", "t", "c"):
+        for name in ("s", "sigma", "t", "c", "e"):
             lo, hi = self.index[name]
             out[name] = w[lo:hi]
         return out
 
     def join(self, a: np.ndarray, lam: np.ndarray | None, s: np.ndarray, sigma: np.ndarray,
-             t: np.ndarray | None = None, c: np.ndarray | None = None) -> np.ndarray:
+             t: np.ndarray | None = None, c: np.ndarray | None = None,
+             e: np.ndarray | None = None) -> np.ndarray:
         parts = [np.asarray(a, float).T.ravel()]
         if "lam" in self.index:
             parts.append(np.asarray(lam, float).T.ravel())
@@ -523,7 +610,9 @@ class PhaseOcp:
         t = np.zeros(size) if t is None else np.asarray(t, float).ravel()
         size = self.index["c"][1] - self.index["c"][0]
         c = np.zeros(size) if c is None else np.asarray(c, float).ravel()
-        parts += [np.asarray(s, float).ravel(), np.asarray(sigma, float).ravel(), t, c]
+        size = self.index["e"][1] - self.index["e"][0]
+        e = np.zeros(size) if e is None else np.asarray(e, float).ravel()
+        parts += [np.asarray(s, float).ravel(), np.asarray(sigma, float).ravel(), t, c, e]
         return np.concatenate(parts)
 
     @cached_property
@@ -537,7 +626,7 @@ class PhaseOcp:
         lam = shift(parts["lam"]) if "lam" in parts else None
         t = shift(parts["t"]) if parts["t"].size else parts["t"]
         return self.join(shift(parts["a"]), lam, shift(parts["s"]), np.zeros_like(parts["sigma"]), t,
-                         parts["c"])
+                         parts["c"], parts["e"])
 
     def initial_guess(self, theta, theta_dot, P: np.ndarray, u_hold=None) -> np.ndarray:
         """A cold start: the accelerations (and, in double support, the front force) that the
@@ -569,17 +658,15 @@ class PhaseOcp:
         values = dict(zip(self.evaluate.name_out(), self.evaluate(w, P)))
         parts = self.split(w)
         c = parts["c"]
-        if c.size:
-            model = BipedModel()
-            model.p = np.asarray(P[self.layout.slices["model"]], dtype=float)
-            u0 = np.asarray(values["u"])[:, 0]
-            blocks = []
-            for node in (0, 1):
-                qn = np.asarray(values["q"])[:, node]
-                vn = np.asarray(values["v"])[:, node]
-                v_plus, impulse = model.impact_map(qn, vn)
-                a_d, lam_d = model.dsp_dynamics(qn, v_plus, u0)
-                blocks.append(np.concatenate([v_plus, impulse, a_d, lam_d]))
-            c = np.concatenate(blocks)
+        model = BipedModel()
+        model.p = np.asarray(P[self.layout.slices["model"]], dtype=float)
+        q1 = np.asarray(values["q"])[:, 1]
+        v1 = np.asarray(values["v"])[:, 1]
+        u0 = np.asarray(values["u"])[:, 0]
+        if "lam" in self.index:
+            acc_end, lam_end = model.dsp_dynamics(q1, v1, u0)
+            e = np.concatenate([acc_end, lam_end])
+        else:
+            e = model.ssp_acceleration(q1, v1, u0)
         errors = np.abs(np.asarray(values["zmp_error"]).ravel())
-        return self.join(parts["a"], parts.get("lam"), errors, parts["sigma"], parts["t"], c)
+        return self.join(parts["a"], parts.get("lam"), errors, parts["sigma"], parts["t"], c, e)

@@ -122,6 +122,13 @@ class NmpcSettings:
     solver: str = parameter_field("sqp-rti", "", "sqp-rti (one Gauss-Newton SQP iteration per "
                                   "step, qpOASES), sqp (CasADi sqpmethod + qpOASES, Gauss-Newton "
                                   "Hessian), ipopt")
+    rti_iterations: int = parameter_field(1, "1", "at most this many SQP iterations per control "
+                                          "step of sqp-rti (1 is the real-time iteration)", 1, 100)
+    rti_step_tolerance: float = parameter_field(
+        0.0, "1", "sqp-rti stops iterating when the largest step component (accelerations in "
+        "rad/s^2, forces in N) is below this", 0.0)
+    sqp_tol_du: float = parameter_field(1e-4, "1", "sqp: stopping tolerance on the dual "
+                                        "infeasibility", 0.0)
     sqp_max_iter: int = parameter_field(20, "1", "iterations of the sqp solver", 1, 1000)
     ipopt_hessian: str = parameter_field("gauss-newton", "", "ipopt's Hessian: gauss-newton or "
                                          "exact")

@@ -32,7 +32,9 @@ STATUS_LATE = 3  # the solve took longer than max_solve_ms: the fallback plan wa
 STATUS_NAMES = {STATUS_OK: "ok", STATUS_NOT_CONVERGED: "not converged", STATUS_FAILED: "failed",
                 STATUS_LATE: "late"}
 
-_QUIET_QPOASES = {"printLevel": "none", "error_on_fail": False}
+#: qpOASES: quiet; ramping and far bounds off (halves the active-set iterations of a cold QP here)
+_QUIET_QPOASES = {"printLevel": "none", "error_on_fail": False, "enableRamping": False,
+                  "enableFarBounds": False}
 
 
 @dataclass
@@ -131,7 +133,8 @@ class SqpMethod(_Base):
             "qpsol": "qpoases", "qpsol_options": dict(_QUIET_QPOASES, nWSR=500),
             "hess_lag": hess, "jac_fg": jac_fg, "max_iter": max_iter, "print_time": False,
             "print_header": False, "print_iteration": False, "print_status": False,
-            "error_on_fail": False, "tol_pr": 1e-6, "tol_du": 1e-4, "min_step_size": 1e-10}
+            "error_on_fail": False, "tol_pr": 1e-6, "tol_du": self.settings.sqp_tol_du,
+            "min_step_size": 1e-10}
         self.solver = self._new_solver()
 
     def _new_solver(self) -> ca.Function:
@@ -152,7 +155,7 @@ class SqpMethod(_Base):
             status = STATUS_NOT_CONVERGED
         else:
             status = STATUS_FAILED
-        if status != STATUS_OK:
+        if status == STATUS_FAILED:
             # a failed QP leaves qpOASES unable to hot-start (see RealTimeIteration.solve)
             self.solver = self._new_solver()
         elapsed = 1e3 * (time.perf_counter() - start)
@@ -217,7 +220,7 @@ def make_solver(ocp: PhaseOcp):
     """The solver named by the OCP's settings."""
     settings = ocp.settings
     if settings.solver == "sqp-rti":
-        return RealTimeIteration(ocp)
+        return RealTimeIteration(ocp, settings.rti_iterations, settings.rti_step_tolerance)
     if settings.solver == "sqp":
         return SqpMethod(ocp, settings.sqp_max_iter)
     if settings.solver == "ipopt":
