@@ -5,7 +5,7 @@
     biped-cosim check CONFIG [--set ...] [--stop-time S]   validate a config, run nothing
     biped-cosim plot DIR                                   redraw DIR/plots from DIR/results.csv
     biped-cosim validate --json FILE                       model cross-validation (validation.report)
-    biped-cosim fmus build --out DIR                       (not implemented yet)
+    biped-cosim fmus build --out DIR [--component NAME]... build FMI 2.0 FMUs (docs/fmus.md)
     biped-cosim analyze poincare --config C --walks N --json FILE   (not implemented yet)
     biped-cosim bench --json FILE                          (not implemented yet)
 
@@ -59,7 +59,8 @@ def build_parser() -> argparse.ArgumentParser:
     add_system_options(run)
     run.add_argument("--out", required=True, metavar="DIR", help="output directory")
     run.add_argument("--engine", choices=("native", "libcosim"), default="native",
-                     help="native: the project's own master (default); libcosim: not yet available")
+                     help="native: the project's own master (default); libcosim: the same system as "
+                          "FMUs under libcosim (Jacobi stepping, docs/fmus.md)")
     run.add_argument("--quiet", action="store_true", help="no progress bar and no warnings")
     run.add_argument("--no-plots", action="store_true", help="do not draw DIR/plots/")
 
@@ -74,8 +75,17 @@ def build_parser() -> argparse.ArgumentParser:
 
     fmus = commands.add_parser("fmus", help="FMU tools")
     fmu_commands = fmus.add_subparsers(dest="fmus_command", metavar="ACTION", required=True)
-    build = fmu_commands.add_parser("build", help="build the components' FMI 2.0 FMUs")
+    build = fmu_commands.add_parser(
+        "build", help="build the components' FMI 2.0 FMUs",
+        description="Build FMI 2.0 co-simulation FMUs (PythonFMU) of project components and check "
+                    "each with fmpy validate. The FMUs run the project's code from the Python "
+                    "environment that loads them (docs/fmus.md).")
     build.add_argument("--out", required=True, metavar="DIR")
+    build.add_argument("--component", dest="components", action="append", default=[],
+                       metavar="NAME",
+                       help="a component to build: Plant, Controller, ReferenceWalker, Oscillator, "
+                            "PDController, Counter, Relay, or any \"module:Class\"; repeatable "
+                            "(default: all of those names)")
 
     analyze = commands.add_parser("analyze", help="analyses of walks")
     analyses = analyze.add_subparsers(dest="analysis", metavar="ANALYSIS", required=True)
@@ -164,6 +174,33 @@ def command_validate(args) -> int:
     return status if isinstance(status, int) else EXIT_FAILED
 
 
+def command_fmus(args) -> int:
+    """`fmus build`: build every requested FMU (one failing does not stop the others), validate."""
+    from fmus.build import FmuBuildError, PROJECT_COMPONENTS, build_fmus, resolve_spec
+    names = args.components or list(PROJECT_COMPONENTS)
+    try:
+        for name in names:
+            resolve_spec(name)
+    except FmuBuildError as error:
+        raise CliError(f"fmus build: {error}") from None
+    built, failed = build_fmus(args.out, names)
+    from fmpy.validation import validate_fmu
+    invalid = 0
+    for name, path in built.items():
+        problems = validate_fmu(str(path))
+        if problems:
+            invalid += 1
+            print(f"{name}: built {path} but fmpy validate found {len(problems)} problem(s):",
+                  file=sys.stderr)
+            for problem in problems:
+                print(f"  - {problem}", file=sys.stderr)
+        else:
+            print(f"{name}: {path} (valid)")
+    for name, reason in failed.items():
+        print(f"biped-cosim: fmus build: {name} failed: {reason}", file=sys.stderr)
+    return EXIT_FAILED if failed or invalid else EXIT_OK
+
+
 def not_implemented(what: str):
     def command(args) -> int:
         raise CliError(f"{what}: not implemented yet")
@@ -175,7 +212,7 @@ COMMANDS = {
     "check": command_check,
     "plot": command_plot,
     "validate": command_validate,
-    "fmus": not_implemented("fmus build"),
+    "fmus": command_fmus,
     "analyze": not_implemented("analyze poincare"),
     "bench": not_implemented("bench"),
 }

@@ -108,10 +108,6 @@ def run_system(config: "str | Path | Mapping[str, Any] | SystemConfig | System",
     """
     if engine not in ENGINES:
         raise EngineNotAvailableError(f'unknown engine "{engine}"; choose native or libcosim')
-    if engine == "libcosim":
-        raise EngineNotAvailableError(
-            "--engine libcosim is not yet available (it needs the components built as FMUs); "
-            "use --engine native")
     if isinstance(config, System):
         system = config
         if overrides or stop_time is not None:
@@ -124,7 +120,11 @@ def run_system(config: "str | Path | Mapping[str, Any] | SystemConfig | System",
     write_json(out / RUN_FILE, {**system.describe(), "engine": engine,
                                 "started_at": started.isoformat(timespec="seconds"),
                                 "python": platform.python_version()})
-    result = _execute(system, out, engine, progress, list(observers))
+    if engine == "libcosim":  # the same system as FMUs under libcosim (cosim/libcosim_engine.py)
+        from cosim.libcosim_engine import execute as execute_libcosim
+        result = execute_libcosim(system, out, progress, list(observers))
+    else:
+        result = _execute(system, out, engine, progress, list(observers))
     if plots and result.status != "interrupted":
         result.summary["plots"] = _draw_plots(out)
         write_json(out / SUMMARY_FILE, result.summary)

@@ -2,8 +2,8 @@
 
 A source answers `ports()` without instantiating anything (the port table is class-level for
 Python components and read from modelDescription.xml for FMUs), so that a whole system can be
-validated before any component exists. `instantiate(name)` makes the component; FMUs are only
-recognised for now: instantiating one raises `EngineNotAvailable`.
+validated before any component exists. `instantiate(name)` makes the component; an FMU instance
+is an `fmus.fmpy_component.FmuComponent` (the FMU run through FMPy, behind the same interface).
 """
 
 from __future__ import annotations
@@ -73,9 +73,9 @@ class FmuSource:
         return self.port_table
 
     def instantiate(self, name: str) -> Component:
-        raise EngineNotAvailable(
-            f"{name}: {self.path} is an FMU; FMU engine support comes later (use a Python "
-            f'component "module:Class" for now)')
+        """The FMU run through FMPy behind the Component interface (fmus/fmpy_component.py)."""
+        from fmus.fmpy_component import FmuComponent
+        return FmuComponent(name, self.path, self.port_table)
 
 
 ComponentSource = PythonSource | FmuSource

@@ -94,9 +94,18 @@ def test_ctrl_c_exits_130_and_keeps_the_results(tmp_path, capsys):
     assert len((tmp_path / "results.csv").read_text().splitlines()) == 4
 
 
-def test_libcosim_engine_is_a_clear_error(tmp_path, capsys):
-    status, _, err = run_cli(capsys, "run", OSCILLATOR, "--out", str(tmp_path), "--engine", "libcosim")
-    assert status == 2 and "--engine libcosim is not yet available" in err
+def test_libcosim_engine_runs_the_config(tmp_path, capsys, monkeypatch):
+    monkeypatch.setenv("BIPED_COSIM_FMU_CACHE", str(tmp_path / "fmu_cache"))
+    status, out, _ = run_cli(capsys, "run", OSCILLATOR, "--out", str(tmp_path / "run"), "--engine",
+                             "libcosim", "--stop-time", "0.3", "--no-plots")
+    assert status == 0 and "completed" in out
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert summary["engine"] == "libcosim" and summary["algorithm"] == "jacobi"
+
+
+def test_fmus_build_names_an_unknown_component(tmp_path, capsys):
+    status, _, err = run_cli(capsys, "fmus", "build", "--out", str(tmp_path), "--component", "Plnat")
+    assert status == 2 and 'unknown component "Plnat"' in err and "Plant" in err
 
 
 def test_quiet_prints_no_warnings(tmp_path, capsys):
@@ -135,7 +144,6 @@ def test_validate_without_the_module_exits_2(tmp_path, capsys, monkeypatch):
 
 
 @pytest.mark.parametrize("argv, words", [
-    (["fmus", "build", "--out", "x"], "fmus build: not implemented yet"),
     (["analyze", "poincare", "--config", "c", "--walks", "3", "--json", "f"],
      "analyze poincare: not implemented yet"),
     (["bench", "--json", "f"], "bench: not implemented yet"),

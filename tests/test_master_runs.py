@@ -141,7 +141,7 @@ def test_results_are_flushed_at_every_step(tmp_path):
     assert lines_seen == list(range(2, 13))  # header + one row per communication point
 
 
-def test_an_fmu_instance_is_refused_at_instantiation_with_a_clear_error(tmp_path):
+def test_an_fmu_that_cannot_be_loaded_is_a_clear_error_at_instantiation(tmp_path):
     description = """<fmiModelDescription fmiVersion="2.0"><ModelVariables>
       <ScalarVariable name="y" causality="output"><Real start="0"/></ScalarVariable>
     </ModelVariables></fmiModelDescription>"""
@@ -151,13 +151,13 @@ def test_an_fmu_instance_is_refused_at_instantiation_with_a_clear_error(tmp_path
     result = run_system(config, tmp_path / "out")
     assert result.status == "error" and result.error["instance"] == "model"
     assert result.error["phase"] == "instantiate"
-    assert "FMU engine support comes later" in result.error["message"]
+    assert "cannot read" in result.error["message"] and "model.fmu" in result.error["message"]
     assert read_summary(tmp_path / "out")["status"] == "error"
 
 
-def test_libcosim_engine_is_not_available_yet(tmp_path):
-    with pytest.raises(EngineNotAvailableError, match="not yet available"):
-        run_system(OSCILLATOR, tmp_path, engine="libcosim")
+def test_an_unknown_engine_is_refused(tmp_path):
+    with pytest.raises(EngineNotAvailableError, match='unknown engine "fast"'):
+        run_system(OSCILLATOR, tmp_path, engine="fast")
 
 
 def test_failing_summary_and_terminate_are_recorded_and_the_others_still_terminated(

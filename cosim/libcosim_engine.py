@@ -1,0 +1,390 @@
+"""`--engine libcosim`: the same system run as FMUs under libcosim (Open Simulation Platform).
+
+    biped-cosim run configs/examples/oscillator_pd.toml --out DIR --engine libcosim
+    run_system(config, out_dir, engine="libcosim")
+
+What a run does:
+
+1. FMUs. A Python instance ("module:Class") becomes its FMU, built once per content hash into the
+   FMU cache (`fmus.build.cached_fmu`: $BIPED_COSIM_FMU_CACHE, else ~/.cache/biped-cosim/fmus); an
+   `.fmu` instance is used as it is.
+2. DIR/libcosim/OspSystemStructure.xml: every instance as a Simulator (its FMU, and the parameters
+   and constant inputs the config sets as InitialValues), every scalar connection as a
+   VariableConnection, the macro step as BaseStepSize, algorithm fixedStep.
+3. libcosim loads it (a failure is a `LibcosimError` naming the file and libcosim's message, not
+   libcosimpy's bare assert) and steps it one macro step at a time; after each step the recorded
+   ports are read through a last-value observer and written to DIR/results.csv with the native
+   engine's columns and formatting (`cosim.results.CsvRecorder`); the stop conditions are checked.
+   libcosim's time is integer nanoseconds: after every step its time must be t0 + n h exactly.
+4. DIR/summary.json as the native engine writes it (status, stop_reason, sim_time_s, wall_time_s,
+   ..., error), with the components' summary() keys, read from each project FMU's local String
+   variable `component_summary_json` (so the plant's INTERFACE.md keys: fell, steps, distance_m...),
+   and a `libcosim` entry (versions, the system structure file, the FMUs used).
+
+libcosim's fixed-step algorithm steps all simulators in parallel: every input holds, during
+[t_n, t_{n+1}], its source's output at t_n. This is the native master's `algorithm = "jacobi"`:
+one step of delay on every link, so a plant-controller loop applies a torque computed from the
+state one macro step older than under Gauss-Seidel. A config asking for Gauss-Seidel is run as
+Jacobi under this engine, with a warning in summary.json.
+
+The t0 row: libcosim initialises inside its first step and offers no call in between, so the
+row at t0 is written after the first step, from each project FMU's local String variable
+`component_initial_values_json` (its inputs and outputs right after initialisation, exact); an
+FMU without it (not built by this project) gets its start values in that row, with a warning. A
+stop condition met at t0 therefore stops the run after one computed (unrecorded) step.
+
+Not available under libcosim (libcosimpy 0.0.6): saving and restoring the system state.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+import traceback
+from pathlib import Path
+from types import SimpleNamespace
+from typing import Any
+from xml.etree import ElementTree
+from xml.dom import minidom
+
+from cosim.checking import System
+from cosim.clock import format_seconds, to_seconds
+from cosim.progress import ProgressBar
+from cosim.results import RESULTS_FILE, SUMMARY_FILE, CsvRecorder, build_summary, write_json
+
+SYSTEM_STRUCTURE = "OspSystemStructure.xml"
+OSP_NAMESPACE = "http://opensimulationplatform.com/MSMI/OSPSystemStructure"
+SUMMARY_VARIABLE = "component_summary_json"
+INITIAL_VALUES_VARIABLE = "component_initial_values_json"
+
+_CAUSALITY_OUTPUT = 2
+_TYPE_NAMES = {0: "Real", 1: "Integer", 2: "String", 3: "Boolean"}
+
+
+class LibcosimError(Exception):
+    """libcosim could not load or run the system; the message says which file or instance."""
+
+
+# -- 1. FMUs ---------------------------------------------------------------------------------
+def system_fmus(system: System, cache_dir: str | Path | None = None) -> dict[str, Path]:
+    """{instance: FMU path}: Python components built (or taken from the cache), FMU files as is."""
+    from fmus.build import FmuBuildError, cached_fmu
+    paths: dict[str, Path] = {}
+    for name, plan in system.instances.items():
+        if plan.source.kind == "fmu":
+            paths[name] = Path(plan.source.path)
+            continue
+        try:
+            paths[name], _ = cached_fmu(plan.component, cache_dir)
+        except FmuBuildError as error:
+            raise LibcosimError(f'instance "{name}": {error}') from error
+    return paths
+
+
+# -- 2. the system structure ---------------------------------------------------------------
+def write_system_structure(system: System, fmus: dict[str, Path], path: Path) -> Path:
+    """Write the OspSystemStructure.xml of `system` (parameters and constant inputs as
+    InitialValues, connections as VariableConnections); returns its path."""
+    ElementTree.register_namespace("", OSP_NAMESPACE)
+    root = ElementTree.Element(f"{{{OSP_NAMESPACE}}}OspSystemStructure", {"version": "0.1"})
+    ElementTree.SubElement(root, "StartTime").text = format_seconds(system.start_ticks)
+    ElementTree.SubElement(root, "BaseStepSize").text = format_seconds(system.step_ticks)
+    ElementTree.SubElement(root, "Algorithm").text = "fixedStep"
+    simulators = ElementTree.SubElement(root, "Simulators")
+    for name, plan in system.instances.items():
+        simulator = ElementTree.SubElement(simulators, "Simulator", {
+            "name": name, "source": Path(fmus[name]).resolve().as_uri()})
+        values = {**plan.parameters, **plan.input_values}
+        if values:
+            initial = ElementTree.SubElement(simulator, "InitialValues")
+            for variable, value in values.items():
+                port_type = plan.ports[variable].type
+                element = ElementTree.SubElement(initial, "InitialValue", {"variable": variable})
+                ElementTree.SubElement(element, port_type, {"value": _value_text(port_type, value)})
+    connections = ElementTree.SubElement(root, "Connections")
+    for link in system.links:
+        connection = ElementTree.SubElement(connections, "VariableConnection")
+        ElementTree.SubElement(connection, "Variable", {"simulator": link.source, "name": link.output})
+        ElementTree.SubElement(connection, "Variable", {"simulator": link.target, "name": link.input})
+    path.parent.mkdir(parents=True, exist_ok=True)
+    text = minidom.parseString(ElementTree.tostring(root, encoding="unicode")).toprettyxml(indent="  ")
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
+def _value_text(port_type: str, value: Any) -> str:
+    if port_type == "Real":
+        return repr(float(value))
+    if port_type == "Boolean":
+        return "true" if value else "false"
+    if port_type == "Integer":
+        return str(int(value))
+    return str(value)
+
+
+# -- 3. loading and running -----------------------------------------------------------------
+def load_execution(path: Path):
+    """A libcosim execution of the system structure file; LibcosimError names the file."""
+    from libcosimpy.CosimExecution import CosimExecution
+    from libcosimpy._internal import get_last_error_message
+    _set_log_level()
+    try:
+        execution = CosimExecution.from_osp_config_file(str(path))
+    except AssertionError as error:  # libcosimpy reports a failed load with a bare assert
+        detail = str(error) or get_last_error_message()
+        raise LibcosimError(f"libcosim could not load {path}: {detail}") from None
+    return execution
+
+
+def _set_log_level() -> None:
+    from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
+    level = os.environ.get("BIPED_COSIM_LIBCOSIM_LOG", "warning").upper()
+    log_output_level(getattr(CosimLogLevel, level, CosimLogLevel.WARNING))
+
+
+class _Probe:
+    """Reads one simulator's variables (by name) from libcosim's last-value observer."""
+
+    def __init__(self, execution, observer, name: str, index: int):
+        self.name = name
+        self.index = index
+        self.observer = observer
+        self.variables = {v.name.decode(): (v.reference, _TYPE_NAMES[v.type], v.causality)
+                          for v in execution.slave_variables(index)}
+
+    def read(self, names: list[str]) -> dict[str, Any]:
+        grouped: dict[str, list[str]] = {}
+        for name in names:
+            grouped.setdefault(self.variables[name][1], []).append(name)
+        values: dict[str, Any] = {}
+        for port_type, group in grouped.items():
+            refs = [self.variables[n][0] for n in group]
+            if port_type == "Real":
+                got = self.observer.last_real_values(self.index, refs)
+            elif port_type == "Integer":
+                got = self.observer.last_integer_values(self.index, refs)
+            elif port_type == "Boolean":
+                got = [bool(v) for v in self.observer.last_boolean_values(self.index, refs)]
+            else:
+                got = [v.decode("utf-8") if isinstance(v, bytes) else str(v)
+                       for v in self.observer.last_string_values(self.index, refs)]
+            values.update(zip(group, got))
+        return values
+
+    def read_json(self, variable: str) -> dict | None:
+        if variable not in self.variables:
+            return None
+        text = self.read([variable])[variable]
+        return json.loads(text) if text else {}
+
+
+class _View:
+    """What CsvRecorder and the observers read: tick, steps_taken, outputs, components' inputs."""
+
+    def __init__(self, system: System, start_tick: int):
+        self.system = system
+        self.tick = start_tick
+        self.steps_taken = 0
+        self.outputs: dict[str, dict[str, Any]] = {name: {} for name in system.order}
+        self.components = {name: SimpleNamespace(inputs={}) for name in system.order}
+        self.current = None
+
+    def update(self, instance: str, values: dict[str, Any]) -> None:
+        plan = self.system.instances[instance]
+        for name, value in values.items():
+            if plan.ports[name].causality == "input":
+                self.components[instance].inputs[name] = value
+            else:
+                self.outputs[instance][name] = value
+
+    def value(self, instance: str, port: str, causality: str = "output") -> Any:
+        if causality == "input":
+            return self.components[instance].inputs[port]
+        return self.outputs[instance][port]
+
+
+def execute(system: System, out: Path, progress: bool | None = False, observers=(),
+            cache_dir: str | Path | None = None):
+    """Run `system` under libcosim; writes results.csv and summary.json into `out`; returns a
+    cosim.run.RunResult (see the module docstring)."""
+    from cosim.run import RunResult, SignalInterrupt
+    from fmus.slave import clear_error, last_errors
+
+    observers = list(observers)
+    wall_start = time.perf_counter()
+    view = _View(system, system.start_ticks)
+    recorder = CsvRecorder(out / RESULTS_FILE, system.columns)
+    bar = ProgressBar(to_seconds(system.start_ticks), to_seconds(system.stop_ticks),
+                      system.n_steps, enabled=None if progress is None else bool(progress))
+    watched: dict[str, list[str]] = {name: [] for name in system.order}
+    for column in system.columns:
+        watched[column.instance].append(column.port.name)
+    for condition in system.stop_conditions:
+        watched[condition.instance].append(condition.port)
+    watched = {name: list(dict.fromkeys(ports)) for name, ports in watched.items()}
+    warnings = [str(w) for w in system.warnings]
+    if system.algorithm != "jacobi":
+        warnings.append(f'the config asks for algorithm "{system.algorithm}"; libcosim\'s fixed-step '
+                        "algorithm is Jacobi (every link has one macro step of delay)")
+    status, stop_reason, error = "error", None, None
+    fmus: dict[str, Path] = {}
+    structure = out / "libcosim" / SYSTEM_STRUCTURE
+    execution = observer = None
+    probes: dict[str, _Probe] = {}
+    summaries: dict[str, dict] = {}
+    summary_errors: dict[str, str] = {}
+    phase = "build"
+    for name in system.order:
+        clear_error(name)
+
+    def stop_check() -> str | None:
+        for condition in system.stop_conditions:
+            if condition.met(view.outputs[condition.instance][condition.port]):
+                return condition.reason
+        return None
+
+    def communication_point() -> str | None:
+        recorder.record(view)
+        for watcher in observers:
+            watcher.observe(view)
+        bar.update(to_seconds(view.tick), view.steps_taken)
+        return stop_check()
+
+    try:
+        recorder.open()
+        fmus = system_fmus(system, cache_dir)
+        phase = "load"
+        write_system_structure(system, fmus, structure)
+        from libcosimpy.CosimObserver import CosimObserver
+        execution = load_execution(structure)
+        observer = CosimObserver.create_last_value()
+        execution.add_observer(observer)
+        indices = {info.name.decode(): info.index for info in execution.slave_infos()}
+        probes = {name: _Probe(execution, observer, name, indices[name]) for name in system.order}
+        phase = "initialize"
+        _step(execution, system, 1)
+        view.steps_taken = 0
+        for name, probe in probes.items():
+            initial = probe.read_json(INITIAL_VALUES_VARIABLE)
+            plan = system.instances[name]
+            if initial is None:
+                warnings.append(f'instance "{name}": not a biped-cosim FMU, so its row at t0 holds '
+                                "its start values")
+                view.update(name, {p: plan.ports[p].start for p in watched[name]})
+            else:
+                values = {**initial.get("inputs", {}), **initial.get("outputs", {})}
+                view.update(name, {p: values[p] for p in watched[name]})
+        phase = "do_step"
+        stop_reason = communication_point()
+        steps = 1
+        while True:
+            view.tick = system.start_ticks + steps * system.step_ticks
+            view.steps_taken = steps
+            for name, probe in probes.items():
+                view.update(name, probe.read(watched[name]))
+            if stop_reason is not None:  # met at t0: the first step is not recorded
+                view.tick, view.steps_taken = system.start_ticks, 0
+                break
+            stop_reason = communication_point()
+            if stop_reason is not None or view.tick >= system.stop_ticks:
+                break
+            _step(execution, system, steps + 1)
+            steps += 1
+        status = "stopped" if stop_reason is not None else "completed"
+    except _StepFailed as failure:
+        error = _failure(failure, system, last_errors(), view, phase)
+    except LibcosimError as failure:
+        error = {"type": "LibcosimError", "message": str(failure), "instance": None, "phase": phase,
+                 "time_s": to_seconds(view.tick), "traceback": traceback.format_exc()}
+    except KeyboardInterrupt as interrupt:
+        status = "interrupted"
+        how = interrupt.signal_name if isinstance(interrupt, SignalInterrupt) else "Ctrl-C"
+        stop_reason = f"interrupted ({how})"
+    except Exception as failure:  # noqa: BLE001 - still write everything
+        error = {"type": type(failure).__name__, "message": f"{type(failure).__name__}: {failure}",
+                 "instance": None, "phase": phase, "time_s": to_seconds(view.tick),
+                 "traceback": traceback.format_exc()}
+    finally:
+        for name, probe in probes.items():
+            try:
+                summary = probe.read_json(SUMMARY_VARIABLE)
+            except Exception as failure:  # noqa: BLE001 - recorded, never lost
+                summary_errors[name] = f"{type(failure).__name__}: {failure}"
+                continue
+            if summary:
+                summaries[name] = summary
+        probes.clear()
+        # libcosim terminates and frees the FMUs when the execution is destroyed
+        del execution, observer
+        terminate_errors = {name: e["message"] for name, e in last_errors().items()
+                            if name in system.instances and e["phase"] == "terminate"}
+        recorder.close()
+        bar.close()
+        wall = time.perf_counter() - wall_start
+        keys: dict[str, Any] = {
+            "status": status, "stop_reason": stop_reason,
+            "sim_time_s": to_seconds(view.tick), "wall_time_s": wall,
+            "steps_taken": view.steps_taken,
+            "start_time_s": to_seconds(system.start_ticks),
+            "stop_time_s": to_seconds(system.stop_ticks),
+            "macro_step_s": to_seconds(system.step_ticks),
+            "algorithm": "jacobi", "engine": "libcosim", "config_file": system.config.file,
+            "error": error,
+        }
+        if warnings:
+            keys["warnings"] = warnings
+        summary = build_summary(keys, summaries, system.order)
+        summary["libcosim"] = {**_versions(), "system_structure": str(structure),
+                               "fmus": {name: str(path) for name, path in fmus.items()}}
+        if summary_errors:
+            summary["summary_errors"] = summary_errors
+        if terminate_errors:
+            summary["terminate_errors"] = terminate_errors
+        write_json(out / SUMMARY_FILE, summary)
+    return RunResult(status=status, stop_reason=stop_reason, out_dir=out,
+                     sim_time_s=summary["sim_time_s"], wall_time_s=wall,
+                     steps_taken=view.steps_taken, summary=summary, error=error)
+
+
+class _StepFailed(Exception):
+    def __init__(self, message: str, step: int):
+        super().__init__(message)
+        self.step = step
+
+
+def _step(execution, system: System, n: int) -> None:
+    """Step n (1-based): from t0 + (n - 1) h to t0 + n h, checked against libcosim's clock."""
+    from libcosimpy._internal import get_last_error_message
+    if not execution.step():
+        raise _StepFailed(get_last_error_message(), n)
+    reached = execution.status().current_time
+    expected = system.start_ticks + n * system.step_ticks
+    if reached != expected:
+        raise LibcosimError(f"libcosim's clock is at {reached} ns after step {n}, expected "
+                            f"{expected} ns (t0 + n h): the macro step was not taken exactly")
+
+
+def _failure(failure: _StepFailed, system: System, errors: dict, view: _View, phase: str) -> dict:
+    """The error dict of a failed libcosim step, naming the instance whose Python code raised."""
+    inside = {name: e for name, e in errors.items() if name in system.instances}
+    time_s = to_seconds(system.start_ticks + (failure.step - 1) * system.step_ticks)
+    libcosim_message = str(failure).strip()
+    if inside:
+        name, e = next(iter(inside.items()))
+        message = (f'instance "{name}" failed in {e["phase"]} (inside its FMU): {e["message"]} '
+                   f"[libcosim: {libcosim_message}]")
+        return {"type": e["message"].split(":", 1)[0], "message": message, "instance": name,
+                "phase": e["phase"], "time_s": time_s, "traceback": e["traceback"]}
+    return {"type": "LibcosimError",
+            "message": f"libcosim step {failure.step} failed: {libcosim_message}",
+            "instance": None, "phase": phase, "time_s": time_s, "traceback": None}
+
+
+def _versions() -> dict:
+    try:
+        import importlib.metadata
+        libcosimpy = importlib.metadata.version("libcosimpy")
+    except Exception:  # noqa: BLE001 - informative only
+        libcosimpy = "unknown"
+    return {"libcosimpy": libcosimpy}
