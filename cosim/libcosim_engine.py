@@ -57,6 +57,7 @@ SYSTEM_STRUCTURE = "OspSystemStructure.xml"
 OSP_NAMESPACE = "http://opensimulationplatform.com/MSMI/OSPSystemStructure"
 SUMMARY_VARIABLE = "component_summary_json"
 INITIAL_VALUES_VARIABLE = "component_initial_values_json"
+SUMMARY_ERROR_KEY = "__summary_error__"
 
 _CAUSALITY_OUTPUT = 2
 _TYPE_NAMES = {0: "Real", 1: "Integer", 2: "String", 3: "Boolean"}
@@ -312,7 +313,9 @@ def execute(system: System, out: Path, progress: bool | None = False, observers=
             except Exception as failure:  # noqa: BLE001 - recorded, never lost
                 summary_errors[name] = f"{type(failure).__name__}: {failure}"
                 continue
-            if summary:
+            if summary and SUMMARY_ERROR_KEY in summary:
+                summary_errors[name] = summary[SUMMARY_ERROR_KEY]
+            elif summary:
                 summaries[name] = summary
         probes.clear()
         # libcosim terminates and frees the FMUs when the execution is destroyed
@@ -367,14 +370,16 @@ def _step(execution, system: System, n: int) -> None:
 
 def _failure(failure: _StepFailed, system: System, errors: dict, view: _View, phase: str) -> dict:
     """The error dict of a failed libcosim step, naming the instance whose Python code raised."""
-    inside = {name: e for name, e in errors.items() if name in system.instances}
+    inside = {name: errors[name] for name in system.order if name in errors}
     time_s = to_seconds(system.start_ticks + (failure.step - 1) * system.step_ticks)
-    libcosim_message = str(failure).strip()
-    if inside:
+    libcosim_message = " ".join(str(failure).split())
+    if inside:  # several FMUs may fail in one parallel step: the first in the stepping order
         name, e = next(iter(inside.items()))
-        message = (f'instance "{name}" failed in {e["phase"]} (inside its FMU): {e["message"]} '
-                   f"[libcosim: {libcosim_message}]")
-        return {"type": e["message"].split(":", 1)[0], "message": message, "instance": name,
+        others = "".join(f'; instance "{n}" failed too, in {o["phase"]}: {o["message"]}'
+                         for n, o in list(inside.items())[1:])
+        message = (f'instance "{name}" failed in {e["phase"]} (inside its FMU): {e["message"]}'
+                   f"{others} [libcosim: {libcosim_message}]")
+        return {"type": e.get("type", "Exception"), "message": message, "instance": name,
                 "phase": e["phase"], "time_s": time_s, "traceback": e["traceback"]}
     return {"type": "LibcosimError",
             "message": f"libcosim step {failure.step} failed: {libcosim_message}",

@@ -39,6 +39,7 @@ from typing import Any, Mapping
 from components.component import ComponentError, Port, check_value
 
 SUMMARY_VARIABLE = "component_summary_json"
+SUMMARY_ERROR_KEY = "__summary_error__"
 STATE_FORMAT = 1
 
 
@@ -102,7 +103,7 @@ class FmuComponent:
             raise FmuLoadError(f"{name}: cannot load {self.path}: {type(error).__name__}: {error}") from error
         self._callbacks = self._make_callbacks()
         try:
-            self._instance.instantiate(callbacks=self._callbacks, loggingOn=False)
+            self._instance.instantiate(callbacks=self._callbacks, loggingOn=True)
         except Exception as error:  # noqa: BLE001
             self._instance.freeLibrary()
             self._instance = None
@@ -154,6 +155,7 @@ class FmuComponent:
         self._send(self.inputs)
         self._dirty.clear()
         self._fmi("fmi2ExitInitializationMode", self._instance.exitInitializationMode)
+        self._raise_inside_failure("fmi2ExitInitializationMode")
         self.initialized = True
         self._read_outputs()
 
@@ -179,7 +181,11 @@ class FmuComponent:
         if self._summary_vr is None or not self.initialized or self._broken or self.terminated:
             return {}
         text = self._fmi("fmi2GetString", self._instance.getString, [self._summary_vr])[0]
-        return json.loads(text.decode("utf-8") if isinstance(text, bytes) else text)
+        summary = json.loads(text.decode("utf-8") if isinstance(text, bytes) else text)
+        if SUMMARY_ERROR_KEY in summary:
+            raise ComponentError(f"{self.name}: summary() failed inside the FMU: "
+                                 f"{summary[SUMMARY_ERROR_KEY]}")
+        return summary
 
     def terminate(self) -> None:
         if self.terminated:
@@ -212,6 +218,7 @@ class FmuComponent:
             data = self._fmi("fmi2SerializeFMUstate", self._instance.serializeFMUstate, state)
         finally:
             self._instance.freeFMUstate(state)
+        self._raise_inside_failure("fmi2GetFMUstate")
         return pickle.dumps({"format": STATE_FORMAT, "fmu": bytes(data), "time": self.time,
                              "inputs": dict(self.inputs), "outputs": dict(self.outputs)})
 
@@ -225,6 +232,7 @@ class FmuComponent:
             self._fmi("fmi2SetFMUstate", self._instance.setFMUstate, fmu_state)
         finally:
             self._instance.freeFMUstate(fmu_state)
+        self._raise_inside_failure("fmi2SetFMUstate")
         self.time = snapshot["time"]
         self.inputs = dict(snapshot["inputs"])
         self.outputs = dict(snapshot["outputs"])
@@ -267,6 +275,9 @@ class FmuComponent:
         except FMICallException as error:
             if error.status >= 3:
                 self._broken = True
+            inside = self._inside_error()
+            if inside is not None and inside.get("type") == "KeyboardInterrupt":
+                raise KeyboardInterrupt from error  # Ctrl-C arrived while the FMU's code ran
             at = f" at t = {time:.9g} s" if time is not None else ""
             label = {2: "discard", 3: "error", 4: "fatal"}.get(error.status, str(error.status))
             raise FmuCallError(f"{self.name}: {function}{at} returned fmi2{label.capitalize()}"
@@ -275,16 +286,28 @@ class FmuComponent:
     def _details(self) -> str:
         """The FMU's log messages and, for a project FMU in this process, its Python exception."""
         parts = []
-        try:
-            from fmus.slave import last_errors
-            error = last_errors().get(self.name)
-        except ImportError:  # pragma: no cover - fmus is part of the project
-            error = None
+        error = self._inside_error()
         if error is not None:
             parts.append(f'inside the FMU ({error["component"]}, {error["phase"]}): {error["message"]}')
         elif self.messages:
             parts.append("; ".join(m.strip().replace("\n", " ") for m in self.messages[-3:]))
         return (": " + " | ".join(parts)) if parts else ""
+
+    def _raise_inside_failure(self, function: str) -> None:
+        """A project FMU reports a failed lifecycle call only at the next fmi2DoStep (it never
+        lets an exception reach pythonfmu); in this process its error is visible at once."""
+        error = self._inside_error()
+        if error is not None and error["phase"] != "terminate":
+            raise FmuCallError(f'{self.name}: {function} failed inside the FMU '
+                               f'({error["component"]}, {error["phase"]}): {error["message"]}')
+
+    def _inside_error(self) -> dict | None:
+        """The error a project FMU of this instance recorded in this process, if any."""
+        try:
+            from fmus.slave import last_errors
+        except ImportError:  # pragma: no cover - fmus is part of the project
+            return None
+        return last_errors().get(self.name)
 
     def _make_callbacks(self):
         from fmpy import calloc, free

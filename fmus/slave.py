@@ -27,18 +27,26 @@ before running are staged and checked one by one (type, range); the component is
 `initialize(start_time)` with the inputs set so far) at fmi2ExitInitializationMode, or earlier when
 a host reads an output in initialization mode, and again (a fresh instance) when a host reads an
 output after changing an input or parameter there (libcosim iterates initial values so);
-fmi2DoStep is `do_step(t, h)` with the inputs set since; fmi2Terminate is `terminate()`. Times are snapped to whole nanoseconds (the project's clock, cosim/clock.py) when
-they are within 1e-3 ns of one, so a host that forms t_n or h in floating point hands the
-component the same floats as the native master.
+fmi2DoStep is `do_step(t, h)` with the inputs set since; fmi2Terminate is `terminate()`. Times
+are snapped to whole nanoseconds (the project's clock, cosim/clock.py) when they are within
+1e-3 ns of one, so a host that forms t_n or h in floating point hands the component the same
+floats as the native master.
 
 FMU state (fmi2GetFMUstate / fmi2SerializeFMUstate): the component's own `get_state()` bytes with
 a small header (pickle), not pythonfmu's default JSON of the registered variables, so internal
 state (integrator state, RBF weights, solver warm starts...) survives a save and restore. The
 state is a pickle: restore only states you made.
 
-Errors: any exception inside a call from the host is written with its traceback to stderr (and
-kept in `last_errors()`, for hosts in the same process) before pythonfmu turns it into fmi2Fatal,
-whose log message carries only the exception's repr.
+Errors. No exception ever leaves this class into pythonfmu: pythonfmu 0.7.0 turns one into
+fmi2Fatal after releasing the instance's Python objects, and releases them again in
+fmi2FreeInstance (a double free that corrupts the interpreter), and libcosim aborts the process on
+an fmi2Fatal during initialisation. Instead, the first exception in any call (setting a bad value,
+initialisation, a step, saving a state...) is written with its traceback to stderr, sent to the
+host's FMI logger (status error, at the end of that call), kept in `last_errors()` for hosts in
+the same process, and the FMU is *failed*: that fmi2DoStep and every later one return
+fmi2Discard ("the step was not completed"), getters keep returning the last values, and
+fmi2Terminate / fmi2FreeInstance stay safe. Only a failing fmi2Instantiate (the component cannot
+be imported...) is an exception, which pythonfmu reports as fmi2Fatal and a NULL instance, safely.
 """
 
 from __future__ import annotations
@@ -56,7 +64,7 @@ from typing import Any, Callable
 from xml.etree.ElementTree import Element, SubElement
 
 from pythonfmu import Boolean, DefaultExperiment, Fmi2Slave, Integer, Real, String
-from pythonfmu.enums import Fmi2Causality, Fmi2Initial, Fmi2Variability
+from pythonfmu.enums import Fmi2Causality, Fmi2Initial, Fmi2Status, Fmi2Variability
 
 from components.component import Component, ComponentError, Port, check_value
 
@@ -65,6 +73,7 @@ SPEC_FORMAT = 1
 STATE_FORMAT = 1
 SUMMARY_VARIABLE = "component_summary_json"
 INITIAL_VALUES_VARIABLE = "component_initial_values_json"
+SUMMARY_ERROR_KEY = "__summary_error__"
 
 _VARIABLE_TYPES = {"Real": Real, "Integer": Integer, "Boolean": Boolean, "String": String}
 _TYPE_DEFAULTS = {"Real": 0.0, "Integer": 0, "Boolean": False, "String": ""}
@@ -75,6 +84,10 @@ _last_errors: dict[str, dict[str, str]] = {}
 
 class FmuSpecError(Exception):
     """The FMU's resources do not say which component to wrap, or it cannot be loaded."""
+
+
+class FmuFailed(Exception):
+    """A step refused because an earlier call into this FMU failed (the first error is named)."""
 
 
 def last_errors() -> dict[str, dict[str, str]]:
@@ -154,7 +167,12 @@ class ComponentSlave(Fmi2Slave):
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
-        self._guarded("instantiate", self._instantiate)
+        self.failure: tuple[str, BaseException] | None = None
+        try:
+            self._instantiate()
+        except BaseException as error:
+            self._report("instantiate", error)
+            raise  # the one exception pythonfmu may see: fmi2Instantiate returns NULL, safely
 
     # -- construction ----------------------------------------------------------------------
     def _instantiate(self) -> None:
@@ -169,6 +187,7 @@ class ComponentSlave(Fmi2Slave):
                 f"`biped-cosim fmus build`")
         self.component: Component = self.component_class(self.instance_name)
         self.ports = ports
+        self.port_by_name = {p.name: p for p in ports}
         self.description = self.spec.get("description") or None
         self.version = self.spec.get("project_version")
         self.default_experiment = DefaultExperiment(start_time=0.0, step_size=0.03)
@@ -179,6 +198,7 @@ class ComponentSlave(Fmi2Slave):
         self.stale = True                     # the component does not reflect them yet
         self.initializations = 0
         self.initial_values_json = "{}"
+        self.provisional_error: str | None = None
         clear_error(self.instance_name)
         for port in ports:
             self._register(port)
@@ -226,7 +246,56 @@ class ComponentSlave(Fmi2Slave):
             raise ComponentError(f'{self.instance_name}: "{name}" is {what} and cannot be set')
         return setter
 
-    # -- variable access ----------------------------------------------------------------------
+    # -- FMI get / set: never raise ------------------------------------------------------------
+    def _get(self, vrs, kind, convert):
+        values = []
+        for vr in vrs:
+            variable = self.vars.get(vr)
+            try:
+                if not isinstance(variable, kind):
+                    raise ComponentError(f"{self.instance_name}: value reference {vr} is not a "
+                                         f"{kind.__name__} variable")
+                values.append(convert(variable.getter()))
+            except BaseException as error:
+                self._fail(f"get {getattr(variable, 'name', vr)}", error)
+                values.append(convert(_TYPE_DEFAULTS[kind.__name__]))
+        return values
+
+    def _set(self, vrs, values, kind) -> None:
+        for vr, value in zip(vrs, values):
+            variable = self.vars.get(vr)
+            try:
+                if not isinstance(variable, kind):
+                    raise ComponentError(f"{self.instance_name}: value reference {vr} is not a "
+                                         f"{kind.__name__} variable")
+                variable.setter(value)
+            except BaseException as error:
+                self._fail(f"set {getattr(variable, 'name', vr)}", error)
+
+    def get_real(self, vrs):
+        return self._get(vrs, Real, float)
+
+    def get_integer(self, vrs):
+        return self._get(vrs, Integer, int)
+
+    def get_boolean(self, vrs):
+        return self._get(vrs, Boolean, bool)
+
+    def get_string(self, vrs):
+        return self._get(vrs, String, str)
+
+    def set_real(self, vrs, values):
+        self._set(vrs, values, Real)
+
+    def set_integer(self, vrs, values):
+        self._set(vrs, values, Integer)
+
+    def set_boolean(self, vrs, values):
+        self._set(vrs, values, Boolean)
+
+    def set_string(self, vrs, values):
+        self._set(vrs, values, String)
+
     def _set_parameter(self, port: Port, value: Any) -> None:
         if self.mode in ("running", "terminated"):
             raise ComponentError(
@@ -248,30 +317,20 @@ class ComponentSlave(Fmi2Slave):
         self.component.inputs[port.name] = value
 
     def _output_value(self, port: Port) -> Any:
-        if self.mode == "initialization" and self.stale:
-            self._guarded("initialize", self._initialize_component)
+        if self.mode == "initialization" and self.stale and self.failure is None:
+            self._provisional_initialize()
         value = self.component.outputs[port.name]
-        if port.type == "Real" and value is not None and not isinstance(value, float):
-            return float(value)
-        return value
+        return _TYPE_DEFAULTS[port.type] if value is None else value
 
     def _summary_json(self) -> str:
+        """summary() as JSON; a summary that raises gives {SUMMARY_ERROR_KEY: why} (the run goes on)."""
         summary = getattr(self.component, "summary", None)
         if summary is None or not self.component.initialized:
             return "{}"
-        return json.dumps(_plain(summary()), allow_nan=False)
-
-    def set_real(self, vrs, values):
-        self._guarded("set_real", super().set_real, vrs, values)
-
-    def set_integer(self, vrs, values):
-        self._guarded("set_integer", super().set_integer, vrs, values)
-
-    def set_boolean(self, vrs, values):
-        self._guarded("set_boolean", super().set_boolean, vrs, values)
-
-    def set_string(self, vrs, values):
-        self._guarded("set_string", super().set_string, vrs, values)
+        try:
+            return json.dumps(_plain(summary()), allow_nan=False)
+        except Exception as error:  # noqa: BLE001 - reported by the host, never fails the FMU
+            return json.dumps({SUMMARY_ERROR_KEY: f"{type(error).__name__}: {error}"})
 
     # -- lifecycle ------------------------------------------------------------------------------
     def setup_experiment(self, start_time: float, stop_time: float | None = None,
@@ -305,24 +364,46 @@ class ComponentSlave(Fmi2Slave):
         self.initializations += 1
         self.stale = False
 
+    def _provisional_initialize(self) -> None:
+        """An output read in initialization mode: initialise with the inputs set so far. These
+        may still be other FMUs' start values (libcosim's first iterations), with which a
+        component may well fail (a singular posture...): then its outputs stay as they are, and
+        it is initialised again with the next inputs, at the latest in
+        fmi2ExitInitializationMode, where a failure counts."""
+        try:
+            self._initialize_component()
+        except Exception as error:  # noqa: BLE001 - provisional: retried with later inputs
+            self.provisional_error = f"{type(error).__name__}: {error}"
+            self.stale = True
+            if not self.component.initialized:
+                self.component = self.component_class(self.instance_name)
+                self.component.inputs.update(self.inputs_set)
+
     def exit_initialization_mode(self):
         def finish() -> None:
             if self.stale or not self.component.initialized:
                 self._initialize_component()
-            self.mode = "running"
             self.initial_values_json = json.dumps(
                 {"inputs": _plain(self.component.inputs), "outputs": _plain(self.component.outputs),
                  "initializations": self.initializations})
-        self._guarded("initialize", finish)
+        self.mode = "running"
+        if self.failure is None:
+            self._guarded("initialize", finish)
 
     def do_step(self, current_time: float, step_size: float) -> bool:
+        """True: step completed; False (fmi2Discard): this FMU failed, now or before."""
+        if self.failure is not None:
+            return False
         self._guarded("do_step", self.component.do_step, on_nanosecond_grid(float(current_time)),
                       on_nanosecond_grid(float(step_size)), time=current_time)
-        return True
+        return self.failure is None
 
     def terminate(self):
         self.mode = "terminated"
-        self._guarded("terminate", self.component.terminate)
+        try:
+            self.component.terminate()
+        except BaseException as error:  # recorded; terminate must not fail the host
+            self._report("terminate", error)
 
     # -- FMU state: the component's own bytes ------------------------------------------------
     def _get_fmu_state(self) -> bytes:
@@ -335,7 +416,8 @@ class ComponentSlave(Fmi2Slave):
                 "inputs_set": dict(self.inputs_set),
                 "initial_values_json": self.initial_values_json,
                 "component_state": self.component.get_state() if running else None})
-        return self._guarded("get_fmu_state", snapshot)
+        state = self._guarded("get_fmu_state", snapshot)
+        return b"" if state is None else state
 
     def _set_fmu_state(self, state: bytes) -> None:
         def restore() -> None:
@@ -401,20 +483,35 @@ class ComponentSlave(Fmi2Slave):
 
     # -- errors -----------------------------------------------------------------------------
     def _guarded(self, phase: str, function, *args, time: float | None = None):
+        """`function(*args)`, or None after recording its exception as this FMU's failure."""
         try:
             return function(*args)
         except BaseException as error:
-            at = f" at t = {time:.9g} s" if time is not None else ""
-            spec = getattr(self, "spec", {}).get("component", "?")
-            message = f"{type(error).__name__}: {error}"
-            text = "".join(traceback.format_exception(error))
-            with _errors_lock:
-                _last_errors[self.instance_name] = {"phase": phase, "message": message,
-                                                    "traceback": text, "component": spec}
-            sys.stderr.write(f"[biped-cosim FMU {self.instance_name} ({spec})] {phase}{at} failed: "
-                             f"{message}\n{text}")
-            sys.stderr.flush()
-            raise
+            self._fail(phase, error, time)
+            return None
+
+    def _fail(self, phase: str, error: BaseException, time: float | None = None) -> None:
+        """Record the first failure; later steps are refused (fmi2Discard)."""
+        if self.failure is None:
+            self.failure = (phase, error)
+            self._report(phase, error, time)
+
+    def _report(self, phase: str, error: BaseException, time: float | None = None) -> None:
+        at = f" at t = {time:.9g} s" if time is not None else ""
+        spec = getattr(self, "spec", {}).get("component", "?")
+        message = f"{type(error).__name__}: {error}"
+        text = "".join(traceback.format_exception(error))
+        with _errors_lock:
+            _last_errors[self.instance_name] = {"phase": phase, "message": message,
+                                                "traceback": text, "component": spec,
+                                                "type": type(error).__name__}
+        sys.stderr.write(f"[biped-cosim FMU {self.instance_name} ({spec})] {phase}{at} failed: "
+                         f"{message}\n{text}")
+        sys.stderr.flush()
+        try:
+            self.log(f"{phase}{at} failed: {message}", Fmi2Status.error)
+        except Exception:  # noqa: BLE001 - the log is a courtesy; stderr has it
+            pass
 
 
 def _number_text(port_type: str, value: float) -> str:

@@ -1,0 +1,332 @@
+"""The components as FMUs (fmus/): valid FMI 2.0, the same numbers as the native components, the
+component's own state saved and restored, mixed configs, and clear errors.
+
+FMUs are built once per session (tests/fmu_builds.py); every comparison with the native component
+is exact (==): the FMU hands the component the same floats and returns its outputs unchanged.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import sys
+import tomllib
+import zipfile
+from pathlib import Path
+
+import fmpy
+import pytest
+from fmpy.fmi2 import FMU2Slave
+from fmpy.validation import validate_fmu
+
+from components.examples import Oscillator
+from components.plant import Plant
+from components.reference_gait import ReferenceWalker
+from cosim import ConfigError, Master, load_system, run_system
+from fmus.build import PROJECT_COMPONENTS, FmuBuildError, build_fmu
+from fmus.fmpy_component import FmuComponent
+from fmus.slave import on_nanosecond_grid
+from fmu_builds import EXAMPLES, fmu
+
+pytestmark = pytest.mark.integration
+
+
+class Slave:
+    """A raw FMPy FMU2Slave of an FMU file, addressed by variable name."""
+
+    def __init__(self, path: Path, name: str = "instance"):
+        self.description = fmpy.read_model_description(str(path))
+        self.variables = {v.name: v for v in self.description.modelVariables}
+        self.directory = fmpy.extract(str(path))
+        self.fmu = FMU2Slave(guid=self.description.guid, unzipDirectory=self.directory,
+                             modelIdentifier=self.description.coSimulation.modelIdentifier,
+                             instanceName=name)
+        self.fmu.instantiate()
+
+    def start(self, parameters: dict | None = None, start_time: float = 0.0) -> None:
+        self.fmu.setupExperiment(startTime=start_time)
+        for name, value in (parameters or {}).items():
+            self.set(name, value)
+        self.fmu.enterInitializationMode()
+        self.fmu.exitInitializationMode()
+
+    def set(self, name: str, value) -> None:
+        variable = self.variables[name]
+        setter = {"Real": self.fmu.setReal, "Integer": self.fmu.setInteger,
+                  "Boolean": self.fmu.setBoolean, "String": self.fmu.setString}[variable.type]
+        setter([variable.valueReference], [value])
+
+    def get(self, name: str):
+        variable = self.variables[name]
+        getter = {"Real": self.fmu.getReal, "Integer": self.fmu.getInteger,
+                  "Boolean": self.fmu.getBoolean, "String": self.fmu.getString}[variable.type]
+        value = getter([variable.valueReference])[0]
+        if variable.type == "Boolean":
+            return bool(value)
+        if variable.type == "String":
+            return value.decode("utf-8")
+        return value
+
+    def outputs(self) -> dict:
+        return {name: self.get(name) for name, v in self.variables.items() if v.causality == "output"}
+
+    def close(self) -> None:
+        self.fmu.terminate()
+        self.fmu.freeInstance()
+        shutil.rmtree(self.directory, ignore_errors=True)
+
+
+# -- building and validity --------------------------------------------------------------------
+@pytest.mark.parametrize("name", list(PROJECT_COMPONENTS))
+def test_every_project_fmu_passes_fmpy_validate(tmp_path_factory, name):
+    try:
+        path = fmu(tmp_path_factory, name)
+    except FmuBuildError as error:  # the NMPC is under development elsewhere
+        pytest.skip(f"{name} does not build at present: {error}")
+    assert validate_fmu(str(path)) == []
+
+
+def test_fmu_variables_follow_the_port_table(tmp_path_factory):
+    description = fmpy.read_model_description(str(fmu(tmp_path_factory, "Plant")))
+    variables = description.modelVariables
+    ports = Plant.ports()
+    assert [v.name for v in variables[:len(ports)]] == [p.name for p in ports]
+    assert [v.valueReference for v in variables] == list(range(len(variables)))
+    for variable, port in zip(variables, ports):
+        assert variable.causality == port.causality and variable.type == port.type
+        assert (variable.unit or "") == (port.unit if port.type == "Real" else "")
+        if port.causality == "parameter":
+            assert (variable.variability, variable.initial) == ("fixed", "exact")
+        if port.causality == "output":
+            assert variable.initial == "exact"
+        if port.causality != "output" and port.type == "Real":
+            assert float(variable.start) == port.start  # exact: written with repr, not 16 digits
+    assert [(v.name, v.causality) for v in variables[len(ports):]] == [
+        ("component_summary_json", "local"), ("component_initial_values_json", "local")]
+    with zipfile.ZipFile(fmu(tmp_path_factory, "Plant")) as archive:
+        names = archive.namelist()
+        spec = json.loads(archive.read("resources/biped_fmu.json"))
+        module = archive.read("resources/slavemodule.txt").decode().strip()
+    assert spec["component"] == "components.plant:Plant"
+    assert module.startswith("biped_fmu_plant_") and f"resources/{module}.py" in names
+    assert not any(name.startswith("resources/components") for name in names)  # no model code
+
+
+def test_the_wrapper_modules_of_different_fmus_have_different_names(tmp_path_factory):
+    modules = set()
+    for name in ("Plant", "Oscillator", "Relay"):
+        with zipfile.ZipFile(fmu(tmp_path_factory, name)) as archive:
+            modules.add(archive.read("resources/slavemodule.txt").decode().strip())
+    assert len(modules) == 3
+
+
+def test_fmus_build_command_builds_and_validates(tmp_path, capsys):
+    from cosim.cli import main
+    assert main(["fmus", "build", "--out", str(tmp_path), "--component", "Relay",
+                 "--component", "components.examples:Faulty"]) == 0
+    out = capsys.readouterr().out
+    assert "Relay" in out and "Faulty" in out and out.count("(valid)") == 2
+    assert (tmp_path / "Relay.fmu").is_file() and (tmp_path / "Faulty.fmu").is_file()
+
+
+# -- the same numbers as the native component --------------------------------------------------
+def test_oscillator_fmu_under_fmpy_simulate_equals_the_native_component(tmp_path_factory):
+    parameters = {"mass": 2.0, "damping": 0.3, "initial_state[1]": 0.2, "initial_state[2]": -0.1}
+    result = fmpy.simulate_fmu(str(fmu(tmp_path_factory, "Oscillator")), stop_time=3.0,
+                               output_interval=0.03, start_values=parameters,
+                               output=["position", "velocity", "energy", "limit_exceeded"])
+    native = Oscillator("native")
+    native.set_parameters(parameters)
+    native.initialize(0.0)
+    rows = [native.get_outputs()]
+    for n in range(100):
+        native.do_step(n * 0.03, 0.03)
+        rows.append(native.get_outputs())
+    assert len(result) == len(rows) == 101
+    for row, expected in zip(result, rows):
+        for name in ("position", "velocity", "energy", "limit_exceeded"):
+            assert row[name] == expected[name], (row["time"], name)
+
+
+def standing_torques() -> list[float]:
+    """The reference walker's first torques for the default standing start."""
+    plant = Plant("plant")
+    plant.initialize(0.0)
+    walker = ReferenceWalker("walker")
+    walker.set_inputs({name: plant.outputs[name] for name, port in walker.port_map().items()
+                       if port.causality == "input"})
+    walker.initialize(0.0)
+    return [walker.outputs[f"u[{i}]"] for i in range(1, 6)]
+
+
+def test_plant_fmu_steps_like_the_native_plant_for_one_second(tmp_path_factory):
+    """The default standing start under constant torques (the reference walker's first ones)."""
+    native = Plant("plant")
+    native.initialize(0.0)
+    torques = standing_torques()
+    slave = Slave(fmu(tmp_path_factory, "Plant"), "plant")
+    try:
+        slave.start()
+        assert slave.outputs() == native.get_outputs()
+        for i, value in enumerate(torques, start=1):
+            slave.set(f"u[{i}]", value)
+        native.set_inputs({f"u[{i}]": value for i, value in enumerate(torques, start=1)})
+        for n in range(34):
+            time = n * 30_000_000 / 1e9  # t_n as the master computes it (cosim/clock.py)
+            native.do_step(time, 0.03)
+            slave.fmu.doStep(time, 0.03)
+            assert slave.outputs() == native.get_outputs(), f"step {n + 1} (t = {time + 0.03:.2f} s)"
+        summary = json.loads(slave.get("component_summary_json"))
+        assert summary == json.loads(json.dumps(native.summary()))
+    finally:
+        slave.close()
+
+
+def test_fmu_state_round_trip_keeps_the_component_internal_state(tmp_path_factory):
+    """Rewind the Plant FMU through fmi2Get/SetFMUstate: its hybrid state and its summary
+    counters (not FMI variables) come back, and a restored fresh instance continues the same."""
+    path = fmu(tmp_path_factory, "Plant")
+    slave = Slave(path, "plant")
+    other = Slave(path, "copy")
+    try:
+        slave.start()
+        for i, value in enumerate(standing_torques(), start=1):
+            slave.set(f"u[{i}]", value)
+        for n in range(10):
+            slave.fmu.doStep(n * 0.03, 0.03)
+        state = slave.fmu.getFMUstate()
+        serialized = slave.fmu.serializeFMUstate(state)
+        slave.fmu.freeFMUstate(state)
+        first = []
+        for n in range(10, 20):
+            slave.fmu.doStep(n * 0.03, 0.03)
+            first.append(slave.outputs())
+        summary_after = slave.get("component_summary_json")
+        restored = slave.fmu.deSerializeFMUstate(serialized)
+        slave.fmu.setFMUstate(restored)
+        slave.fmu.freeFMUstate(restored)
+        assert json.loads(slave.get("component_summary_json")) != json.loads(summary_after)
+        replay = []
+        for n in range(10, 20):
+            slave.fmu.doStep(n * 0.03, 0.03)
+            replay.append(slave.outputs())
+        assert replay == first
+        assert slave.get("component_summary_json") == summary_after
+        other.start()
+        assert other.get("theta_dot[1]") == 0.0
+        restored = other.fmu.deSerializeFMUstate(serialized)
+        other.fmu.setFMUstate(restored)
+        other.fmu.freeFMUstate(restored)
+        elsewhere = []
+        for n in range(10, 20):
+            other.fmu.doStep(n * 0.03, 0.03)
+            elsewhere.append(other.outputs())
+        assert elsewhere == first
+    finally:
+        slave.close()
+        other.close()
+
+
+def test_times_are_snapped_to_whole_nanoseconds():
+    assert on_nanosecond_grid(11 * 0.03) == 0.33 != 11 * 0.03  # 0.32999999999999996
+    assert on_nanosecond_grid(30000000 / 1e9) == 0.03
+    assert on_nanosecond_grid(1.2345e-10) == 1.2345e-10  # not near a whole nanosecond: unchanged
+
+
+# -- FMU instances in the native master ---------------------------------------------------------
+def oscillator_config(plant_component: str) -> dict:
+    config = tomllib.loads((EXAMPLES / "oscillator_pd.toml").read_text())
+    config["instances"]["plant"]["component"] = plant_component
+    return config
+
+
+def test_a_config_mixing_native_and_fmu_instances_gives_the_same_results(tmp_path, tmp_path_factory):
+    native = run_system(oscillator_config("components.examples:Oscillator"), tmp_path / "native")
+    mixed = run_system(oscillator_config(str(fmu(tmp_path_factory, "Oscillator"))), tmp_path / "mixed")
+    assert native.status == mixed.status == "completed"
+    assert (tmp_path / "native" / "results.csv").read_bytes() == (tmp_path / "mixed" / "results.csv").read_bytes()
+    assert mixed.summary["components"] == native.summary["components"]
+    run = json.loads((tmp_path / "mixed" / "run.json").read_text())
+    assert run["instances"]["plant"]["kind"] == "fmu"
+
+
+def test_a_mixed_system_rewinds_and_replays_exactly(tmp_path_factory):
+    system = load_system(oscillator_config(str(fmu(tmp_path_factory, "Oscillator"))))
+    master = Master(system)
+    try:
+        master.instantiate()
+        master.initialize()
+        assert isinstance(master.components["plant"], FmuComponent)
+        for _ in range(10):
+            master.step()
+        snapshot = master.get_state()
+        first = []
+        for _ in range(10):
+            master.step()
+            first.append({name: dict(values) for name, values in master.outputs.items()})
+        master.set_state(snapshot)
+        replay = []
+        for _ in range(10):
+            master.step()
+            replay.append({name: dict(values) for name, values in master.outputs.items()})
+        assert replay == first
+    finally:
+        master.terminate()
+
+
+# -- clear errors ---------------------------------------------------------------------------------
+def test_a_missing_fmu_file_is_a_config_error_naming_it(tmp_path):
+    with pytest.raises(ConfigError, match=r'FMU file ".*nowhere.fmu" not found'):
+        run_system(oscillator_config(str(tmp_path / "nowhere.fmu")), tmp_path / "out")
+
+
+def test_an_fmu_whose_component_cannot_be_imported_fails_clearly(tmp_path, monkeypatch):
+    package = tmp_path / "src"
+    package.mkdir()
+    (package / "vanishing_component.py").write_text(
+        "from components.examples import Relay\n\nclass Vanishing(Relay):\n    'A relay.'\n")
+    monkeypatch.syspath_prepend(str(package))
+    path = build_fmu("vanishing_component:Vanishing", tmp_path / "fmus")
+    monkeypatch.delitem(sys.modules, "vanishing_component")
+    (package / "vanishing_component.py").unlink()
+    config = {"stop_time": 0.3, "instances": {"gone": {"component": str(path)}}}
+    result = run_system(config, tmp_path / "out")
+    assert result.status == "error" and result.error["instance"] == "gone"
+    assert result.error["phase"] == "instantiate"
+    message = result.error["message"]
+    assert 'cannot import the component "vanishing_component:Vanishing"' in message
+    assert "No module named 'vanishing_component'" in message and "install the project" in message
+
+
+def test_an_fmu_built_from_an_older_port_table_is_refused(tmp_path, tmp_path_factory):
+    stale = tmp_path / "Relay.fmu"
+    with zipfile.ZipFile(fmu(tmp_path_factory, "Relay")) as source, \
+            zipfile.ZipFile(stale, "w") as target:
+        for item in source.infolist():
+            data = source.read(item)
+            if item.filename == "resources/biped_fmu.json":
+                spec = json.loads(data)
+                spec["port_table_digest"] = "0" * 64
+                data = json.dumps(spec).encode()
+            target.writestr(item, data)
+    result = run_system({"stop_time": 0.3, "instances": {"relay": {"component": str(stale)}}},
+                        tmp_path / "out")
+    assert result.status == "error" and result.error["phase"] == "instantiate"
+    assert "has changed since this FMU was built" in result.error["message"]
+
+
+def test_a_python_exception_inside_an_fmu_step_is_reported_with_its_message(tmp_path, capfd,
+                                                                             tmp_path_factory):
+    config = {"stop_time": 0.3, "connections": ["counter.value -> faulty.u"],
+              "instances": {"counter": {"component": "components.examples:Counter"},
+                            "faulty": {"component": str(fmu(tmp_path_factory,
+                                                            "components.examples:Faulty")),
+                                       "parameters": {"fail_at": 0.09}}}}
+    result = run_system(config, tmp_path / "out")
+    assert result.status == "error" and result.error["instance"] == "faulty"
+    assert result.error["phase"] == "do_step" and result.error["time_s"] == 0.09
+    assert "fmi2DoStep at t = 0.09 s returned fmi2Discard" in result.error["message"]
+    assert "RuntimeError: faulty: deliberate failure at t = 0.09 s" in result.error["message"]
+    err = capfd.readouterr().err
+    assert "[biped-cosim FMU faulty" in err and "Traceback" in err
+    assert len((tmp_path / "out" / "results.csv").read_text().splitlines()) == 1 + 4
