@@ -6,8 +6,10 @@ torque; with the default rule the rear foot is (nearly) unloaded then, so the si
 motion that follows starts with a continuous ground force.
 
 Rules (`NmpcSettings.lift_off_rule`):
-* ``rear_force``: the rear foot's predicted normal force at the end of this step is below
-  `lift_off_force_fraction` of the weight (default);
+* ``rear_force``: the rear foot's normal force under this step's double-support solution is below
+  `lift_off_force_fraction` of the weight, or the COM is already ahead of the front ankle by
+  `lift_off_com_offset_m` (a short step can leave the rear foot loaded while the COM leaves the
+  support; default);
 * ``com_ahead``: the COM is ahead of the front ankle by `lift_off_com_offset_m`;
 * ``duration``: double support has lasted `lift_off_duration_s`;
 * ``never``: the paper's (missing) rule: the robot stays in double support.
@@ -22,7 +24,7 @@ from components.controller.settings import NmpcSettings
 
 @dataclass(frozen=True)
 class DoubleSupportState:
-    rear_normal_force_n: float  # predicted at the end of this step
+    rear_normal_force_n: float  # under this step's double-support solution
     weight_n: float
     com_x_m: float  # relative to the rear ankle
     front_ankle_x_m: float  # relative to the rear ankle
@@ -32,7 +34,8 @@ class DoubleSupportState:
 def lift_off_requested(settings: NmpcSettings, state: DoubleSupportState) -> bool:
     rule = settings.lift_off_rule
     if rule == "rear_force":
-        return state.rear_normal_force_n <= settings.lift_off_force_fraction * state.weight_n
+        return (state.rear_normal_force_n <= settings.lift_off_force_fraction * state.weight_n
+                or state.com_x_m >= state.front_ankle_x_m + settings.lift_off_com_offset_m)
     if rule == "com_ahead":
         return state.com_x_m >= state.front_ankle_x_m + settings.lift_off_com_offset_m
     if rule == "duration":

@@ -28,7 +28,7 @@ from components.controller.terrain_view import StairReading, TerrainView
 from components.robot import RobotParameters
 
 #: at most this many SQP iterations right after a phase change (cold start; stops when converged)
-TRANSITION_ITERATIONS = 20
+TRANSITION_ITERATIONS = 30
 
 
 @dataclass
@@ -53,9 +53,15 @@ class Nmpc:
         self.ocps = {phase: PhaseOcp(self.settings, phase, self.robot)
                      for phase in (SINGLE_SUPPORT, DOUBLE_SUPPORT)}
         self.solvers = {phase: make_solver(ocp) for phase, ocp in self.ocps.items()}
+        # cold starts (phase changes) may iterate longer
         if self.settings.solver == "sqp-rti":
             from components.controller.solver import RealTimeIteration
             self.cold_solvers = {phase: RealTimeIteration(ocp, TRANSITION_ITERATIONS)
+                                 for phase, ocp in self.ocps.items()}
+        elif self.settings.solver == "sqp":
+            from components.controller.solver import SqpMethod
+            self.cold_solvers = {phase: SqpMethod(ocp, max(TRANSITION_ITERATIONS,
+                                                           self.settings.sqp_max_iter))
                                  for phase, ocp in self.ocps.items()}
         else:
             self.cold_solvers = self.solvers
@@ -100,13 +106,35 @@ class Nmpc:
         p = self.model.p if model_p is None else np.asarray(model_p, dtype=float)
         points = self.model.points(theta)
         front_z = points["ankle_swing"][1] if phase == DOUBLE_SUPPORT else None
-        terrain = self.terrain.parameters(reading, swing_start_z, points["hip"][1], front_z)
+        destination = None
+        if phase == SINGLE_SUPPORT:
+            destination = self._destination(theta, theta_dot, reading, points)
+        terrain = self.terrain.parameters(reading, swing_start_z, points["hip"][1], front_z,
+                                          destination)
         terrain.update(v_ref=st.com_velocity_reference_mps, w_v=st.com_velocity_weight,
                        w_f=st.foothold_weight, xi_offset=st.foothold_offset_m,
                        w_td=st.touchdown_weight, lift_flag=0.0, td_enable=1.0)
         if phase == SINGLE_SUPPORT:
             terrain["lift_flag"] = self._lift_flag(theta, theta_dot, reading)
-        return LAYOUT.pack(theta, theta_dot, p, terrain)
+        low = np.deg2rad(np.array(st.theta_min_deg, dtype=float))
+        high = np.deg2rad(np.array(st.theta_max_deg, dtype=float))
+        if terrain["dest_z"] < -1e-3:  # stepping down: the stance shank may lean further
+            high[0] = max(high[0], np.deg2rad(st.descending_theta1_max_deg))
+        return LAYOUT.pack(theta, theta_dot, p, terrain, limits=(low, high))
+
+    def _destination(self, theta, theta_dot, reading, points) -> str:
+        """The tread the swing foot aims at: the one whose landing window holds the foothold target
+        (capture point + offset, from the measured state); chosen afresh while the swing heel is
+        behind the stance heel, then kept for the rest of the swing."""
+        mem = self.memory
+        if points["ankle_swing"][0] > 0.0 and mem.get("destination") is not None:
+            return mem["destination"]
+        com = points["com"]
+        com_vx = float(self.model.com_velocity(theta, theta_dot)[0])
+        omega = np.sqrt(self.robot.gravity_mps2 / max(float(com[1]), 0.3))
+        target = float(com[0]) + com_vx / omega + self.settings.foothold_offset_m
+        mem["destination"] = self.terrain.choose_destination(reading, target)
+        return mem["destination"]
 
     def _lift_flag(self, theta, theta_dot, reading) -> float:
         """1.0 when the swing foot rests on a tread behind the stance foot (just lifted off)."""
@@ -139,8 +167,11 @@ class Nmpc:
             new_theta, new_theta_dot = relabel(theta, theta_dot)
             new_reading = self._reading_after_lift_off(theta, reading)
             saved = copy.deepcopy(mem)
+            # start from the double-support plan's accelerations, relabelled (a permutation)
+            acc_guess = np.asarray(out.plan["w"])[:5 * st.Np].reshape(st.Np, 5)[:, ::-1].T
             ssp = self._solve(SINGLE_SUPPORT, new_theta, new_theta_dot, new_reading, model_p,
-                              swing_start_z=reading.stance_z, remember=False)
+                              swing_start_z=reading.stance_z, remember=False,
+                              acc_guess=acc_guess)
             total_ms += ssp.solve_ms
             if ssp.status in (STATUS_OK, STATUS_NOT_CONVERGED) and ssp.plan:
                 ssp.lift_off_request = True
@@ -183,7 +214,8 @@ class Nmpc:
         return StairReading(x, tread.z, tread.z, tread.x_end, tread.z, tread.x_end, 1000.0)
 
     def _solve(self, phase: int, theta, theta_dot, reading: StairReading, model_p=None,
-               swing_start_z: float | None = None, remember: bool = True) -> ControlOutput:
+               swing_start_z: float | None = None, remember: bool = True,
+               acc_guess: np.ndarray | None = None) -> ControlOutput:
         """Solve the OCP of `phase` from the shifted previous solution (or cold) and apply the
         fallback on a failure. Updates the warm start memory."""
         st = self.settings
@@ -206,6 +238,11 @@ class Nmpc:
         else:
             hold = mem.get("last_u") if phase == DOUBLE_SUPPORT else None
             guess, lam = ocp.initial_guess(theta, theta_dot, P, hold), None
+            if acc_guess is not None:
+                parts = ocp.split(guess)
+                guess = ocp.consistent(ocp.join(acc_guess, parts.get("lam"), parts["s"],
+                                                parts["sigma"], parts["t"], parts["c"],
+                                                parts["e"]), P)
             solver = self.cold_solvers[phase]
         if phase == SINGLE_SUPPORT:
             # the touchdown maps: at the measured state and at the guess's prediction of node 1

@@ -104,16 +104,22 @@ class ParameterLayout:
         self.slices: dict[str, slice] = {}
         offset = 0
         for name, size in (("theta", 5), ("theta_dot", 5), ("model", PARAMETER_VECTOR_SIZE),
-                           *((n, 1) for n in TERRAIN_NAMES), ("touchdown", TOUCHDOWN_MAP_SIZE)):
+                           *((n, 1) for n in TERRAIN_NAMES), ("touchdown", TOUCHDOWN_MAP_SIZE),
+                           ("theta_low", 5), ("theta_high", 5)):
             self.slices[name] = slice(offset, offset + size)
             offset += size
         self.size = offset
 
     def pack(self, theta, theta_dot, model, terrain: dict[str, float],
-             touchdown: np.ndarray | None = None) -> np.ndarray:
+             touchdown: np.ndarray | None = None, limits=None) -> np.ndarray:
+        """`limits`: (low, high) joint-angle limits (rad) of the prediction (default: Table 2)."""
         vector = np.zeros(self.size)
         if touchdown is not None:
             vector[self.slices["touchdown"]] = touchdown
+        if limits is None:
+            from components.robot import table2_limits_rad
+            limits = table2_limits_rad()
+        vector[self.slices["theta_low"]], vector[self.slices["theta_high"]] = limits
         vector[self.slices["theta"]] = theta
         vector[self.slices["theta_dot"]] = theta_dot
         vector[self.slices["model"]] = model
@@ -167,21 +173,23 @@ class SwingGeometry:
         self.foot_length = foot_length
 
     def envelope_height(self, y_e, x_e, terrain):
-        """The sin(pi (y_e - y0) / (2 (H_m - y0))) factor of (12) and of (13), and the switch.
+        """The sin(pi (y_e - y0) / (2 (H_m - y0))) factors of (12), (13)-lift and (13)-landing, and
+        the switch between the halves.
 
         y0 switches smoothly from the tread left to the destination tread at x_e = x_b. The ratio
-        r = (y_e - y0)/(H_m - y0) is clipped smoothly: to [0, 1] for (12) (the horizontal envelope
-        stays fully open above H_m instead of closing again), to [0, 2] for (13) (the paper's sin,
-        which vanishes again at twice the apex height, so no rise is required above it); below
-        y0 both are 0.
+        r = (y_e - y0)/(H_m - y0) is clipped smoothly to [0, 1] (the horizontal envelope stays
+        fully open above H_m instead of closing again); below y0 all are 0.
         """
         switch = logistic(x_e, self.settings.switch_width_m)
         y0 = terrain["y_start"] + (terrain["dest_z"] - terrain["y_start"]) * switch
         ratio = (y_e - y0) / ca.fmax(terrain["h_apex"] - y0, 1e-3)
         low = smooth_max(ratio, 0.0, 0.05)
         s12 = ca.sin(0.5 * np.pi * smooth_min(low, 1.0, 0.05))
-        s13 = ca.sin(0.5 * np.pi * smooth_min(low, 2.0, 0.05))
-        return s12, s13, switch
+        # (13): the landing half uses the paper's sin (clipped at H_m); in the lift half the rise
+        # requirement fades out just above H_m (zero at 1.25 H_m), so H_m is the swing's maximum
+        # height instead of the foot being driven up to twice it
+        fade = smooth_max(1.0 - smooth_max(low - 1.0, 0.0, 0.05) / 0.25, 0.0, 0.05)
+        return s12, s12 * fade, s12, switch
 
     def velocity_envelopes(self, swing_ankle, swing_velocity, com_vx, terrain):
         """(12) and (13) as rows >= 0: [xdot - b_min v s, b_max v s - xdot, lift, landing].
@@ -189,27 +197,31 @@ class SwingGeometry:
         (13) is read with the landing bound NEGATIVE (the paper's text: "during landing it should be
         negative"): behind the stance ankle ydot >= delta sin(pi|x_e - x_b|) s, ahead of it
         ydot <= -delta sin(pi|x_e - x_b|) s, with x in metres as printed. The two halves switch by an
-        additive relaxation weighted by a logistic of x_e - x_b.
+        additive relaxation weighted by a logistic of x_e - x_b; the landing bound itself is
+        switched in (logistic) once the heel is over the destination tread.
         """
         st = self.settings
         x_e, y_e = swing_ankle[0], swing_ankle[1]
         xdot, ydot = swing_velocity[0], swing_velocity[1]
-        s12, s13, switch = self.envelope_height(y_e, x_e, terrain)
+        s12, s_lift, s_land, switch = self.envelope_height(y_e, x_e, terrain)
         horizontal_low = xdot - st.beta_min * com_vx * s12
         horizontal_high = st.beta_max * com_vx * s12 - xdot
         # sin(pi |dx|) * sign as sin(pi dx): behind (dx < 0) the bound is +delta |sin|, ahead -delta |sin|
-        bound = -st.delta * ca.sin(np.pi * x_e) * s13
+        bound = -st.delta * ca.sin(np.pi * x_e) * s_land
         relax = 3.0  # m/s: switches a half off
-        lift = ydot - bound + relax * switch
-        landing = bound - ydot + relax * (1.0 - switch)
+        lift = ydot + st.delta * ca.sin(np.pi * x_e) * s_lift + relax * switch
+        # the landing bound applies once the heel is over the destination tread (before, e.g. over
+        # the stance tread when descending, the foot must first clear that tread's nose)
+        over_destination = logistic(x_e - terrain["dest_lo"], st.switch_width_m)
+        landing = bound * over_destination - ydot + relax * (1.0 - switch)
         return ca.vertcat(horizontal_low, horizontal_high, lift, landing)
 
-    def point_clearance(self, point, z_tread, x_low, x_high):
-        """>= 0 when `point` is above the tread [x_low, x_high] x {z_tread} or beside it (by the
-        edge margin): smax(z - z_t, x_low - m - x, x - x_high - m)."""
+    def point_clearance(self, point, z_tread, x_low, x_high, height=0.0):
+        """>= 0 when `point` is `height` above the tread [x_low, x_high] x {z_tread} or beside it
+        (by the edge margin): smax(z - z_t - height, x_low - m - x, x - x_high - m)."""
         st = self.settings
         eps = st.smoothing_m
-        value = point[1] - z_tread
+        value = point[1] - z_tread - height
         if x_low is not None:
             value = smooth_max(value, x_low - st.edge_margin_m - point[0], eps)
         if x_high is not None:
@@ -227,13 +239,21 @@ class SwingGeometry:
         x_at = ankle[0] + (knee[0] - ankle[0]) * (corner_z - ankle[1]) / rise
         return smooth_max(corner_x - st.edge_margin_m - x_at, ankle[1] - corner_z, st.smoothing_m)
 
-    def landing_clearance(self, point, z_tread, x_low, x_high):
-        """>= 0 when `point` is above the destination tread's surface or inside its span by the
-        margin (the predicted foot may pass below the surface there: that is the touchdown)."""
+    def landing_clearance(self, heel, toe, z_tread, x_low, x_high):
+        """Rows >= 0 that keep the landing on the destination tread: within `edge_margin_m` of its
+        near edge (riser or nose, at x_low) the heel and the toe must be `landing_height_m` above
+        its surface (so the foot neither lands on the edge nor short of it), and the toe may come
+        that low only behind its far end (x_high) by the margin. Away from these zones the
+        destination tread does not constrain the foot (the predicted foot may pass below its
+        surface: that is the touchdown)."""
         st = self.settings
-        inside = smooth_min(point[0] - x_low - st.edge_margin_m, x_high - st.edge_margin_m - point[0],
-                            st.smoothing_m)
-        return smooth_max(point[1] - z_tread, inside, st.smoothing_m)
+        eps, m, h = st.smoothing_m, st.edge_margin_m, st.landing_height_m
+        rows = []
+        for point in (heel, toe):
+            outside_edge = smooth_max(x_low - m - point[0], point[0] - x_low - m, eps)
+            rows.append(smooth_max(point[1] - z_tread - h, outside_edge, eps))
+        rows.append(smooth_max(toe[1] - z_tread - h, x_high - m - toe[0], eps))
+        return rows
 
     def swing_clearances(self, swing_ankle, swing_knee, terrain):
         """Rows >= 0: the swing heel and toe above (or beside) the three obstacle treads, above or
@@ -246,11 +266,16 @@ class SwingGeometry:
         rows = []
         for i in (1, 2, 3):
             z, lo, hi = terrain[f"obs{i}_z"], terrain[f"obs{i}_lo"], terrain[f"obs{i}_hi"]
+            # touching a tread that is not the destination AHEAD of the stance ankle would be a
+            # touchdown on the wrong tread (the plant's touchdown guard is armed there): a
+            # vertical clearance there; behind the stance ankle only no penetration (the foot may
+            # start on that tread)
             for point in (heel, toe):
-                rows.append(self.point_clearance(point, z, lo, hi))
-        for point in (heel, toe):
-            rows.append(self.landing_clearance(point, terrain["dest_z"], terrain["dest_lo"],
-                                               terrain["dest_hi"]))
+                height = 0.0 if i == 1 else self.settings.obstacle_clearance_m * logistic(
+                    point[0], self.settings.switch_width_m)
+                rows.append(self.point_clearance(point, z, lo, hi, height))
+        rows += self.landing_clearance(heel, toe, terrain["dest_z"], terrain["dest_lo"],
+                                       terrain["dest_hi"])
         for cx, cz in (("corner1_x", "corner1_z"), ("corner2_x", "corner2_z")):
             rows.append(self.shank_corner_clearance(swing_ankle, swing_knee, terrain[cx], terrain[cz]))
         return ca.vertcat(*rows)
@@ -293,7 +318,7 @@ class PhaseOcp:
         slack_td = ca.SX.sym("t", 0 if double else N)
         # touchdown compatibility (single support): post-impact velocity, impulse, DSP acceleration
         # and front force at node 1 under the held torque u_0
-        compat = ca.SX.sym("c", 0)  # (touchdown block now uses numeric maps: no variables)
+        compat = ca.SX.sym("c", 0 if double else 1)  # L1 slack of the node-0 touchdown rows
         # the end of the first interval under the held u_0: accelerations (and front force)
         end0 = ca.SX.sym("e", 7 if double else 5)
         blocks = [acc.reshape((-1, 1))]
@@ -369,8 +394,10 @@ class PhaseOcp:
             if double:
                 stage("normal_force", fz / weight, 0.0, np.inf, k)
                 stage("front_normal_force", lam[1, k] / weight, st.front_min_force_fraction, np.inf, k)
-                stage("front_friction", ca.vertcat(mu * lam[1, k] - lam[0, k],
-                                                 mu * lam[1, k] + lam[0, k]) / weight, 0.0, np.inf, k)
+                mu_f = st.front_friction_coefficient
+                stage("front_friction", ca.vertcat(mu_f * lam[1, k] - lam[0, k],
+                                                   mu_f * lam[1, k] + lam[0, k]) / weight, 0.0,
+                      np.inf, k)
                 jac = self.model.swing_ankle_jacobian(q[k], p)
                 jdv = self.model.swing_ankle_jdot_v(q[k], v[k], p)
                 add("closure", jac @ acc[:, k] + jdv, 0.0, 0.0, k)
@@ -394,8 +421,9 @@ class PhaseOcp:
                         + self.model.swing_ankle_jdot_v(q[1], v[1], p), 0.0, 0.0, 0)
                     add("front_normal_force_end", lam_end[1] / weight + slack_soft[0],
                         st.front_min_force_fraction, np.inf, 0, soft=True)
-                    add("front_friction_end", ca.vertcat(mu * lam_end[1] - lam_end[0],
-                                                         mu * lam_end[1] + lam_end[0]) / weight
+                    mu_f = st.front_friction_coefficient
+                    add("front_friction_end", ca.vertcat(mu_f * lam_end[1] - lam_end[0],
+                                                         mu_f * lam_end[1] + lam_end[0]) / weight
                         + slack_soft[0], 0.0, np.inf, 0, soft=True)
             else:
                 acc_end, lam_end = acc[:, k], lam[:, k]
@@ -421,7 +449,7 @@ class PhaseOcp:
         if not double:
             for node in (0, 1):
                 self._touchdown_compatibility(add, q[node], v[node], torques[0], par, p, weight,
-                                              node, slack_soft[0])
+                                              node, slack_soft[0] if node else compat[0])
             # lift start: the resting swing foot may only be accelerated upwards
             jac0 = self.model.swing_ankle_jacobian(q[0], p)
             jdv0 = self.model.swing_ankle_jdot_v(q[0], v[0], p)
@@ -429,11 +457,12 @@ class PhaseOcp:
             add("lift_start", lift_acc + 100.0 * (1.0 - par["lift_flag"]), 0.0, np.inf, 0)  # linear
 
         # node (state) constraints, softened by the per-node L1 slack sigma_k
-        low_deg = np.array(st.theta_min_deg, dtype=float)
-        high_deg = np.array(st.theta_max_deg, dtype=float)
-        low_deg[2] += st.torso_margin_deg
-        high_deg[2] -= st.torso_margin_deg
-        theta_low, theta_high = np.deg2rad(low_deg), np.deg2rad(high_deg)
+        # joint limits (7), (10) are parameters (the controller relaxes theta1 when descending);
+        # the torso's are tightened by the margin
+        margin = np.zeros(5)
+        margin[2] = np.deg2rad(st.torso_margin_deg)
+        theta_low = par["theta_low"] + margin
+        theta_high = par["theta_high"] - margin
         terrain = {name: par[name] for name in TERRAIN_NAMES}
         progress = []
         for k in range(1, N + 1):
@@ -474,7 +503,7 @@ class PhaseOcp:
         objective = (ca.sumsqr(residual) + ca.sum1(ca.vertcat(*exp_terms))
                      + soft_weight * ca.sum1(slack_soft))
         if not double:
-            objective += par["w_td"] * ca.sum1(slack_td)
+            objective += par["w_td"] * ca.sum1(slack_td) + 10 * soft_weight * compat[0]
         gvec = ca.vertcat(*g)
 
         lbw = np.full(nw, -np.inf)
@@ -482,6 +511,7 @@ class PhaseOcp:
         lbw[self.index["s"][0]:self.index["s"][1]] = 0.0
         lbw[self.index["sigma"][0]:self.index["sigma"][1]] = 0.0
         lbw[self.index["t"][0]:self.index["t"][1]] = 0.0
+        lbw[self.index["c"][0]:self.index["c"][1]] = 0.0
         # accelerations: a generous box keeps the QPs bounded (rad/s^2)
         lbw[:5 * N] = -200.0
         ubw[:5 * N] = 200.0
@@ -514,7 +544,8 @@ class PhaseOcp:
         self.evaluate = ca.Function(
             "evaluate", [w, P],
             [self._torques, self._states[0], self._states[1], self._forces, lam, self._cops,
-             self._zmp_errors, objective, ca.sum1(normalised), torque_cost, ca.sum1(slack_soft), gvec],
+             self._zmp_errors, objective, ca.sum1(normalised), torque_cost,
+             ca.sum1(slack_soft) + ca.sum1(compat), gvec],
             ["w", "P"],
             ["u", "q", "v", "force", "lam", "cop", "zmp_error", "cost", "lyapunov", "torque_cost",
              "soft_violation", "g"])
@@ -531,7 +562,7 @@ class PhaseOcp:
         torso's post-impact velocity pi v_1, with the maps evaluated at the previous plan's
         prediction of node 1 (at node 0 they are exact: the measured state). The rows switch on
         smoothly as the heel comes within ~2 cm of the destination tread ahead of the stance
-        ankle (td_enable = 0 switches them off) and are softened by sigma_1."""
+        ankle (td_enable = 0 switches them off); node 1's rows are softened by sigma_1."""
         st = self.settings
         maps = par["touchdown"]
         base = 24 * node
@@ -543,9 +574,10 @@ class PhaseOcp:
         height = heel[1] - par["dest_z"]
         ramp = 0.5 * (1.0 + ca.tanh((height - 0.015) / 0.005))  # 0 below ~1 cm, 1 above ~2 cm
         active = par["td_enable"] * logistic(heel[0], st.switch_width_m) * (1.0 - ramp)
-        # relaxed by up to 3 weight units when inactive, quadratically (tight once active)
+        # relaxed by up to 3 weight units when inactive, quadratically (tight once active); node 0
+        # (linear in u_0) has its own slack with a 10x heavier penalty, node 1 uses sigma_1
         off = 3.0 * (1.0 - active) ** 2 + sig
-        mu = st.friction_coefficient
+        mu = st.touchdown_friction_coefficient
         rows = [lam_z / weight - st.touchdown_force_margin,
                 (mu * lam_z - lam_x) / weight, (mu * lam_z + lam_x) / weight]
         margin = st.cop_margin_m
@@ -626,7 +658,7 @@ class PhaseOcp:
         lam = shift(parts["lam"]) if "lam" in parts else None
         t = shift(parts["t"]) if parts["t"].size else parts["t"]
         return self.join(shift(parts["a"]), lam, shift(parts["s"]), np.zeros_like(parts["sigma"]), t,
-                         parts["c"], parts["e"])
+                         np.zeros_like(parts["c"]), parts["e"])
 
     def initial_guess(self, theta, theta_dot, P: np.ndarray, u_hold=None) -> np.ndarray:
         """A cold start: the accelerations (and, in double support, the front force) that the

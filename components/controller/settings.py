@@ -43,17 +43,28 @@ class NmpcSettings:
                                            "lower joint-angle limits (Table 2, our convention)")
     theta_max_deg: tuple = parameter_field(TABLE2_THETA_MAX_DEG, "deg",
                                            "upper joint-angle limits (Table 2, our convention)")
+    descending_theta1_max_deg: float = parameter_field(
+        60.0, "deg", "upper limit of theta1 (stance shank) while the swing foot aims at a lower "
+        "tread; Table 2's 30 deg cannot reach a 0.2 m lower tread (docs/nmpc.md; the paper's own "
+        "descending fixed point (59) has 57.6 deg); 30 is Table 2", 0.0, 90.0)
     torque_limit_nm: float = parameter_field(TORQUE_LIMIT_NM, "N.m", "|u_i| limit (8); paper 350",
                                              0.0)
     torso_margin_deg: float = parameter_field(
         0.3, "deg", "the torso bound (10) is tightened by this much in the prediction, because the "
         "plant moves between the nodes (paper: 0)", 0.0, 3.0)
     hip_height_min_m: float = parameter_field(
-        0.80, "m", "lower bound of the hip height above the stance ankle (11); in double support "
-        "above the lower of the two ankles", 0.0, 1.04)
+        0.80, "m", "lower bound of the hip band (11) in double support (the paper's (11) is a "
+        "double-support constraint), above the lower of the two ankles", 0.0, 1.04)
     hip_height_max_m: float = parameter_field(
-        1.03, "m", "upper bound of the hip height above the stance ankle (11); in double support "
-        "above the higher of the two ankles", 0.0, 1.1)
+        1.00, "m", "upper bound of the hip band (11) in double support, above the higher of the two "
+        "ankles", 0.0, 1.1)
+    single_support_hip_band: bool = parameter_field(
+        True, "", "apply the hip band (11) in single support too (the paper lists it for double "
+        "support only; false: only single_support_hip_floor_m)")
+    single_support_hip_floor_m: float = parameter_field(
+        0.70, "m", "single support: the hip stays this high above the stance ankle (a safety floor "
+        "above the plant's 0.6 m fall height; the paper has no hip bound in single support)",
+        0.0, 1.04)
     com_velocity_min_mps: float = parameter_field(0.0, "m/s", "lower bound of the COM's "
                                                   "horizontal velocity (9); paper: 0")
     delta: float = parameter_field(1.5, "m/s", "delta of the vertical swing envelope (13); paper 1.5",
@@ -67,22 +78,33 @@ class NmpcSettings:
     cop_margin_m: float = parameter_field(0.01, "m", "the CoP is kept this far inside each foot "
                                           "with an actuated ankle", 0.0, 0.09)
     min_normal_force_fraction: float = parameter_field(
-        0.2, "1", "single support: the stance normal force stays above this fraction of the "
+        0.4, "1", "single support: the stance normal force stays above this fraction of the "
         "weight (keeps the CoP defined)", 0.0, 1.0)
     front_min_force_fraction: float = parameter_field(
-        0.02, "1", "double support: the front foot's normal force stays above this fraction of the "
+        0.10, "1", "double support: the front foot's normal force stays above this fraction of the "
         "weight (the plant counts a front foot lifting as a fall)", 0.0, 1.0)
-    friction_coefficient: float = parameter_field(0.7, "1", "Coulomb friction of the feet; the "
+    front_friction_coefficient: float = parameter_field(
+        0.5, "1", "friction coefficient used for the front foot in double support (just after a "
+        "touchdown its load is small and its friction the most likely check to fail)", 0.0)
+    friction_coefficient: float = parameter_field(0.6, "1", "Coulomb friction of the feet; the "
                                                   "ground force stays in this cone", 0.0)
     touchdown_force_margin: float = parameter_field(
-        0.05, "1", "when a touchdown may happen within the step, the front normal force of the "
+        0.02, "1", "when a touchdown may happen within the step, the front normal force of the "
         "double support that follows under the held torque stays above this fraction of the weight",
         0.0, 1.0)
+    touchdown_friction_coefficient: float = parameter_field(
+        0.7, "1", "friction coefficient of the touchdown-compatibility rows (the plant's is 0.8)", 0.0)
     torso_lookahead_s: float = parameter_field(
         0.05, "s", "a touchdown may not send the torso out of its bounds within this time (its "
         "angle plus this times its post-impact velocity)", 0.0, 1.0)
     edge_margin_m: float = parameter_field(0.02, "m", "clearance of the swing foot and shank to a "
                                            "stair edge, horizontally (14) and vertically (15)", 0.0)
+    landing_height_m: float = parameter_field(
+        0.01, "m", "the swing foot comes this close to its destination tread only over its "
+        "landing window", 0.0, 0.1)
+    obstacle_clearance_m: float = parameter_field(
+        0.03, "m", "r of (15): the swing heel and toe stay this high above a tread ahead that is not "
+        "their destination while over it (its span widened by edge_margin_m)", 0.0, 0.2)
     smoothing_m: float = parameter_field(0.005, "m", "width of the smooth max / smooth switches "
                                          "used instead of the IF of (13)-(15)", 1e-5, 0.1)
     landing_room_m: float = parameter_field(
@@ -94,32 +116,33 @@ class NmpcSettings:
         "(at x_e = x_b) and of the touchdown term (at the foothold target)", 1e-4, 0.2)
     # -- progress (PAPER-NOTES gap 1; paper: off) -------------------------------------------
     com_velocity_weight: float = parameter_field(
-        0.0, "s^2/m^2", "weight of (v_COM,x - v_ref)^2 at every node (Herdt et al. 2010); 0 is the "
-        "paper's cost", 0.0)
+        1.0e4, "s^2/m^2", "weight of (v_COM,x - v_ref)^2 at every node (Herdt et al. 2010); 0 is the "
+        "paper's cost (docs/nmpc.md: without it the robot does not walk)", 0.0)
     com_velocity_reference_mps: float = parameter_field(0.35, "m/s", "v_ref of the COM velocity "
                                                         "term", 0.0, 2.0)
     foothold_weight: float = parameter_field(
-        0.0, "1/m^2", "weight of the swing heel's distance to its foothold target at the last node "
+        1.0e4, "1/m^2", "weight of the swing heel's distance to its foothold target at the last node "
         "(target: the COM's capture point + foothold_offset_m, on the sensed destination tread); "
         "0 is the paper's cost", 0.0)
     foothold_offset_m: float = parameter_field(0.10, "m", "foothold target = capture point + this",
                                                -0.5, 0.5)
     touchdown_weight: float = parameter_field(
-        0.0, "1/m", "weight of the LINEAR pull of the swing heel down to the destination tread at "
+        1.0e4, "1/m", "weight of the LINEAR pull of the swing heel down to the destination tread at "
         "every node, once the heel is past its foothold target; 0 is the paper's cost", 0.0)
     terminal_weight_factor: float = parameter_field(1.0, "1", "the progress terms of the last node "
                                                     "are multiplied by this", 0.0)
     # -- double support end (PAPER-NOTES gap 2) -------------------------------------------------
     lift_off_rule: str = parameter_field(
         "rear_force", "", "when lift_off_request becomes true: rear_force (the rear foot's normal "
-        "force below lift_off_force_fraction of the weight), com_ahead (COM ahead of the front "
+        "force below lift_off_force_fraction of the weight, or the COM ahead of the front ankle by "
+        "lift_off_com_offset_m), com_ahead (COM ahead of the front "
         "ankle by lift_off_com_offset_m), duration (after lift_off_duration_s), never (the paper: no "
         "rule)")
     lift_off_force_fraction: float = parameter_field(0.1, "1", "rear_force rule threshold", 0.0, 1.0)
     lift_off_com_offset_m: float = parameter_field(0.02, "m", "com_ahead rule offset", -0.5, 0.5)
     lift_off_duration_s: float = parameter_field(0.3, "s", "duration rule", 0.0)
     # -- numerics --------------------------------------------------------------------------
-    solver: str = parameter_field("sqp-rti", "", "sqp-rti (one Gauss-Newton SQP iteration per "
+    solver: str = parameter_field("sqp", "", "sqp-rti (one Gauss-Newton SQP iteration per "
                                   "step, qpOASES), sqp (CasADi sqpmethod + qpOASES, Gauss-Newton "
                                   "Hessian), ipopt")
     rti_iterations: int = parameter_field(1, "1", "at most this many SQP iterations per control "
@@ -127,9 +150,9 @@ class NmpcSettings:
     rti_step_tolerance: float = parameter_field(
         0.0, "1", "sqp-rti stops iterating when the largest step component (accelerations in "
         "rad/s^2, forces in N) is below this", 0.0)
-    sqp_tol_du: float = parameter_field(1e-4, "1", "sqp: stopping tolerance on the dual "
+    sqp_tol_du: float = parameter_field(1e-2, "1", "sqp: stopping tolerance on the dual "
                                         "infeasibility", 0.0)
-    sqp_max_iter: int = parameter_field(20, "1", "iterations of the sqp solver", 1, 1000)
+    sqp_max_iter: int = parameter_field(10, "1", "iterations of the sqp solver", 1, 1000)
     ipopt_hessian: str = parameter_field("gauss-newton", "", "ipopt's Hessian: gauss-newton or "
                                          "exact")
     jit: bool = parameter_field(False, "", "compile the NLP's functions to C (gcc) and cache them")

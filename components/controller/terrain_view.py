@@ -79,13 +79,38 @@ class TerrainView:
                 return tread
         return None
 
+    def landing_windows(self, reading: StairReading) -> dict[str, tuple[float, float]]:
+        """Heel positions (relative to the stance ankle) that put the whole foot on the stance
+        tread ("here") or on the next one ("ahead"), kept `edge_margin_m` (twice, ahead of a riser)
+        from their edges."""
+        st = self.settings
+        x0 = reading.stance_x
+        w, m = self.foot_length, st.edge_margin_m
+        here_end = float(np.clip(reading.here_end_x - x0, -FAR, FAR))
+        x_ahead = float(np.clip(reading.ahead_x - x0, -FAR, FAR))
+        x_ahead_end = float(np.clip(reading.ahead_x + reading.ahead_depth - x0, -FAR, FAR))
+        return {"here": (m, here_end - w - m), "ahead": (x_ahead + 2 * m, x_ahead_end - w - 2 * m)}
+
+    def choose_destination(self, reading: StairReading, target_x: float) -> str:
+        """The tread whose landing window contains the foothold target (relative x), else the one
+        whose window comes nearest to it ("here" or "ahead")."""
+        distances = {}
+        for name, (low, high) in self.landing_windows(reading).items():
+            if high < low:  # no room for a foot
+                distances[name] = np.inf
+            else:
+                distances[name] = max(low - target_x, 0.0, target_x - high)
+        return min(distances, key=lambda name: (distances[name], name != "here"))
+
     def parameters(self, reading: StairReading, swing_start_z: float | None,
-                   hip_height: float, front_ankle_z: float | None) -> dict[str, float]:
+                   hip_height: float, front_ankle_z: float | None,
+                   destination: str | None = None) -> dict[str, float]:
         """The OCP's terrain dict (TERRAIN_NAMES without v_ref / w_v), relative to the stance ankle.
 
         `swing_start_z` is the (world) height of the tread the swing foot left, `hip_height` the
         present hip height above the stance ankle, `front_ankle_z` (double support) the front
-        ankle's height above the stance ankle.
+        ankle's height above the stance ankle, `destination` the tread the swing foot aims at
+        ("here" or "ahead"; None: by `landing_room_m`).
         """
         st = self.settings
         x0, z0 = reading.stance_x, reading.stance_z
@@ -101,8 +126,9 @@ class TerrainView:
         x_ahead = rel_x(reading.ahead_x)
         x_ahead_end = rel_x(reading.ahead_x + reading.ahead_depth)
         # destination of the swing foot: the stance tread if it has room for a step, else the next
-        room = here_end - self.foot_length
-        same_tread = room >= st.landing_room_m
+        if destination is None:
+            destination = "here" if here_end - self.foot_length >= st.landing_room_m else "ahead"
+        same_tread = destination == "here"
         if same_tread:
             dest = (0.0, 0.0, here_end)
         else:
@@ -111,13 +137,20 @@ class TerrainView:
         obstacles = [(z_prev, -FAR, here_start) if here_start > -FAR + 1e-9 else none,
                      none if same_tread else (0.0, here_start, here_end),
                      (z_ahead, x_ahead, x_ahead_end) if same_tread else none]
-        y_start = (swing_start_z - z0) if swing_start_z is not None else 0.0
+        # y0 of the lift half of (12)-(13): the higher of the tread the swing foot left and the
+        # stance tread (ascending, the foot must be above the stance tread before it moves on)
+        y_start = max((swing_start_z - z0) if swing_start_z is not None else 0.0, 0.0)
         corner1_z = 0.0 if z_prev < -1e-6 else NO_CORNER_Z
         corner2_z = z_ahead if z_ahead > 1e-6 else NO_CORNER_Z
-        low, high = st.hip_height_min_m, st.hip_height_max_m
-        if front_ankle_z is not None:
-            low += min(0.0, front_ankle_z)
-            high += max(0.0, front_ankle_z)
+        if front_ankle_z is not None:  # (11) is a double-support constraint in the paper
+            low = st.hip_height_min_m + min(0.0, front_ankle_z)
+            high = st.hip_height_max_m + max(0.0, front_ankle_z)
+        elif st.single_support_hip_band:  # (11) in single support too, widened towards the
+            # destination tread (the hip follows the foot up or down the stairs)
+            low = st.hip_height_min_m + min(0.0, dest[0])
+            high = st.hip_height_max_m + max(0.0, dest[0])
+        else:  # single support: only a safety floor above the plant's fall height
+            low, high = st.single_support_hip_floor_m, 10.0
         # a funnel: if the hip is outside the band now, the band starts where it is
         low = min(low, hip_height - 0.005)
         high = max(high, hip_height + 0.005)
