@@ -125,6 +125,11 @@ def command_run(args) -> int:
     except RunInterrupted as interrupted:
         print(describe_end(interrupted.result), file=sys.stderr)
         return EXIT_INTERRUPTED
+    if not args.quiet:  # warnings of the engine itself (libcosim: Gauss-Seidel run as Jacobi...)
+        known = {str(w) for w in system.warnings}
+        for warning in result.summary.get("warnings", []):
+            if warning not in known:
+                print(f"biped-cosim: warning: {warning}", file=sys.stderr)
     print(describe_end(result), file=sys.stderr if result.status == "error" else sys.stdout)
     plots = result.summary.get("plots")
     if plots and "error" in plots:
