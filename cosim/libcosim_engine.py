@@ -320,6 +320,7 @@ def execute(system: System, out: Path, progress: bool | None = False, observers=
         probes.clear()
         # libcosim terminates and frees the FMUs when the execution is destroyed
         del execution, observer
+        _forget_deleted_resources()
         terminate_errors = {name: e["message"] for name, e in last_errors().items()
                             if name in system.instances and e["phase"] == "terminate"}
         recorder.close()
@@ -384,6 +385,15 @@ def _failure(failure: _StepFailed, system: System, errors: dict, view: _View, ph
     return {"type": "LibcosimError",
             "message": f"libcosim step {failure.step} failed: {libcosim_message}",
             "instance": None, "phase": phase, "time_s": time_s, "traceback": None}
+
+
+def _forget_deleted_resources() -> None:
+    """PythonFMU puts each FMU's resources directory first on sys.path and never removes it;
+    libcosim deletes its extracted FMUs with the execution: drop the entries that are gone."""
+    import sys
+    sys.path[:] = [entry for entry in sys.path
+                   if not (entry.endswith("resources") and "libcosim_" in entry
+                           and not Path(entry).exists())]
 
 
 def _versions() -> dict:

@@ -32,6 +32,7 @@ from __future__ import annotations
 import json
 import pickle
 import shutil
+import sys
 from ctypes import c_char_p, c_int, c_void_p
 from pathlib import Path
 from typing import Any, Mapping
@@ -328,6 +329,7 @@ class FmuComponent:
 
     def _cleanup(self) -> None:
         if self._unzip_dir is not None:
+            forget_resources(Path(self._unzip_dir) / "resources")
             shutil.rmtree(self._unzip_dir, ignore_errors=True)
             self._unzip_dir = None
 
@@ -338,6 +340,13 @@ class FmuComponent:
                 self.terminate()
         except Exception:  # noqa: BLE001 - nothing to report to at interpreter shutdown
             pass
+
+
+def forget_resources(resources: Path) -> None:
+    """Drop a PythonFMU's resources directory from sys.path (PythonFMU puts it first at every
+    fmi2Instantiate and never removes it; the directory is about to be deleted)."""
+    target = str(resources)
+    sys.path[:] = [entry for entry in sys.path if entry != target]
 
 
 def _by_type(names_or_ports, vr: Mapping[str, int], fmi_type: Mapping[str, str]):
