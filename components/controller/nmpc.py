@@ -128,6 +128,9 @@ class Nmpc:
         behind the stance heel, then kept for the rest of the swing."""
         mem = self.memory
         if points["ankle_swing"][0] > 0.0 and mem.get("destination") is not None:
+            low, high = self.terrain.landing_windows(reading)["here"]
+            if mem["destination"] == "here" and points["ankle_swing"][0] > high:
+                mem["destination"] = "ahead"  # already past the stance tread's window
             return mem["destination"]
         com = points["com"]
         com_vx = float(self.model.com_velocity(theta, theta_dot)[0])
@@ -135,6 +138,12 @@ class Nmpc:
         target = float(com[0]) + com_vx / omega + self.settings.foothold_offset_m
         mem["destination"] = self.terrain.choose_destination(reading, target)
         return mem["destination"]
+
+    def _near_touchdown(self, theta, P) -> bool:
+        """The swing heel is ahead of the stance ankle and within 3 cm of its destination tread."""
+        ankle = self.model.points(theta)["ankle_swing"]
+        dest_z = float(P[LAYOUT.slices["dest_z"]][0])
+        return ankle[0] > 0.0 and ankle[1] - dest_z < 0.03
 
     def _lift_flag(self, theta, theta_dot, reading) -> float:
         """1.0 when the swing foot rests on a tread behind the stance foot (just lifted off)."""
@@ -252,6 +261,16 @@ class Nmpc:
             P[LAYOUT.slices["touchdown"]] = touchdown_maps(self.model, theta, theta_dot, q1, v1)
         self.last_problem = (phase, P, guess, lam)  # for diagnostics only (not part of the state)
         result = solver.solve(P, guess, lam)
+        if phase == SINGLE_SUPPORT and result.usable and self._near_touchdown(theta, P):
+            # the node-1 touchdown maps were evaluated at the guess: refresh them at the solution's
+            # own prediction of node 1 and solve again from it (the touchdown rows depend on them)
+            values = ocp.evaluate(result.w, P)
+            q1 = np.asarray(values[1])[:, 1]
+            v1 = np.asarray(values[2])[:, 1]
+            P[LAYOUT.slices["touchdown"]] = touchdown_maps(self.model, theta, theta_dot, q1, v1)
+            again = self.solvers[phase].solve(P, result.w, result.lam_g)
+            again.time_ms += result.time_ms
+            result = again if again.usable else result
         status = result.status
         if result.usable and result.time_ms > st.max_solve_ms:
             status = STATUS_LATE

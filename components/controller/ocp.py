@@ -314,7 +314,10 @@ class PhaseOcp:
         acc = ca.SX.sym("a", 5, N)
         lam = ca.SX.sym("lam", 2, N) if double else ca.SX.zeros(2, N)
         slack_zmp = ca.SX.sym("s", N)
+        # L1 slacks per node: sigma for the safety rows (forces, CoP, clearances, landing, joint
+        # limits), rho for the shaping rows ((12)-(13), the hip band, (9)), 10x cheaper to violate
         slack_soft = ca.SX.sym("sigma", N)
+        slack_shape = ca.SX.sym("rho", N)
         slack_td = ca.SX.sym("t", 0 if double else N)
         # touchdown compatibility (single support): post-impact velocity, impulse, DSP acceleration
         # and front force at node 1 under the held torque u_0
@@ -324,7 +327,7 @@ class PhaseOcp:
         blocks = [acc.reshape((-1, 1))]
         if double:
             blocks.append(lam.reshape((-1, 1)))
-        blocks += [slack_zmp, slack_soft, slack_td, compat, end0]
+        blocks += [slack_zmp, slack_soft, slack_td, compat, end0, slack_shape]
         w = ca.vertcat(*blocks)
         self.index = {"a": (0, 5 * N)}
         offset = 5 * N
@@ -336,7 +339,8 @@ class PhaseOcp:
         self.index["t"] = (offset + 2 * N, offset + 2 * N + slack_td.numel())
         self.index["c"] = (self.index["t"][1], self.index["t"][1] + compat.numel())
         self.index["e"] = (self.index["c"][1], self.index["c"][1] + end0.numel())
-        nw = self.index["e"][1]
+        self.index["rho"] = (self.index["e"][1], self.index["e"][1] + N)
+        nw = self.index["rho"][1]
 
         # states (eliminated)
         q = [par["theta"]]
@@ -472,15 +476,16 @@ class PhaseOcp:
             com_vx = (self.model.com_jacobian(q[k], p) @ v[k])[0]
             add("joint_low", q[k] - theta_low + sig, 0.0, np.inf, k, soft=True)
             add("joint_high", theta_high - q[k] + sig, 0.0, np.inf, k, soft=True)
-            add("com_vx", com_vx - st.com_velocity_min_mps + sig, 0.0, np.inf, k, soft=True)
-            add("hip_band", ca.vertcat(hip[1] - par["hip_low"], par["hip_high"] - hip[1]) + sig,
+            rho = slack_shape[k - 1]
+            add("com_vx", com_vx - st.com_velocity_min_mps + rho, 0.0, np.inf, k, soft=True)
+            add("hip_band", ca.vertcat(hip[1] - par["hip_low"], par["hip_high"] - hip[1]) + rho,
                 0.0, np.inf, k, soft=True)
             if double:
                 corner_x, corner_z = terrain["corner2_x"], terrain["corner2_z"]
             else:
                 swing_velocity = self.model.swing_ankle_jacobian(q[k], p) @ v[k]
                 add("swing_envelope", self.geometry.velocity_envelopes(
-                    ankle_swing, swing_velocity, com_vx, terrain) + sig, 0.0, np.inf, k, soft=True)
+                    ankle_swing, swing_velocity, com_vx, terrain) + rho, 0.0, np.inf, k, soft=True)
                 add("swing_clearance", self.geometry.swing_clearances(
                     ankle_swing, knee_swing, terrain) + sig, 0.0, np.inf, k, soft=True)
                 corner_x, corner_z = terrain["corner2_x"], terrain["corner2_z"]
@@ -501,7 +506,7 @@ class PhaseOcp:
         residual = ca.vertcat(*residuals)
         soft_weight = 1e5
         objective = (ca.sumsqr(residual) + ca.sum1(ca.vertcat(*exp_terms))
-                     + soft_weight * ca.sum1(slack_soft))
+                     + soft_weight * ca.sum1(slack_soft) + 0.1 * soft_weight * ca.sum1(slack_shape))
         if not double:
             objective += par["w_td"] * ca.sum1(slack_td) + 10 * soft_weight * compat[0]
         gvec = ca.vertcat(*g)
@@ -512,6 +517,7 @@ class PhaseOcp:
         lbw[self.index["sigma"][0]:self.index["sigma"][1]] = 0.0
         lbw[self.index["t"][0]:self.index["t"][1]] = 0.0
         lbw[self.index["c"][0]:self.index["c"][1]] = 0.0
+        lbw[self.index["rho"][0]:self.index["rho"][1]] = 0.0
         # accelerations: a generous box keeps the QPs bounded (rad/s^2)
         lbw[:5 * N] = -200.0
         ubw[:5 * N] = 200.0
@@ -545,7 +551,7 @@ class PhaseOcp:
             "evaluate", [w, P],
             [self._torques, self._states[0], self._states[1], self._forces, lam, self._cops,
              self._zmp_errors, objective, ca.sum1(normalised), torque_cost,
-             ca.sum1(slack_soft) + ca.sum1(compat), gvec],
+             ca.sum1(slack_soft) + ca.sum1(compat) + ca.sum1(slack_shape), gvec],
             ["w", "P"],
             ["u", "q", "v", "force", "lam", "cop", "zmp_error", "cost", "lyapunov", "torque_cost",
              "soft_violation", "g"])
@@ -627,7 +633,7 @@ class PhaseOcp:
         if "lam" in self.index:
             lo, hi = self.index["lam"]
             out["lam"] = w[lo:hi].reshape(N, 2).T
-        for name in ("s", "sigma", "t", "c", "e"):
+        for name in ("s", "sigma", "t", "c", "e", "rho"):
             lo, hi = self.index[name]
             out[name] = w[lo:hi]
         return out
@@ -644,7 +650,8 @@ class PhaseOcp:
         c = np.zeros(size) if c is None else np.asarray(c, float).ravel()
         size = self.index["e"][1] - self.index["e"][0]
         e = np.zeros(size) if e is None else np.asarray(e, float).ravel()
-        parts += [np.asarray(s, float).ravel(), np.asarray(sigma, float).ravel(), t, c, e]
+        rho = np.zeros(self.settings.Np)
+        parts += [np.asarray(s, float).ravel(), np.asarray(sigma, float).ravel(), t, c, e, rho]
         return np.concatenate(parts)
 
     @cached_property

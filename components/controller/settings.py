@@ -75,7 +75,7 @@ class NmpcSettings:
     swing_apex_m: float = parameter_field(
         0.06, "m", "H_m of (12)-(13) is this much above the higher of the two treads the swing "
         "foot leaves and reaches (the paper does not give H_m)", 0.005, 0.5)
-    cop_margin_m: float = parameter_field(0.01, "m", "the CoP is kept this far inside each foot "
+    cop_margin_m: float = parameter_field(0.02, "m", "the CoP is kept this far inside each foot "
                                           "with an actuated ankle", 0.0, 0.09)
     min_normal_force_fraction: float = parameter_field(
         0.4, "1", "single support: the stance normal force stays above this fraction of the "
@@ -89,7 +89,7 @@ class NmpcSettings:
     friction_coefficient: float = parameter_field(0.6, "1", "Coulomb friction of the feet; the "
                                                   "ground force stays in this cone", 0.0)
     touchdown_force_margin: float = parameter_field(
-        0.02, "1", "when a touchdown may happen within the step, the front normal force of the "
+        0.05, "1", "when a touchdown may happen within the step, the front normal force of the "
         "double support that follows under the held torque stays above this fraction of the weight",
         0.0, 1.0)
     touchdown_friction_coefficient: float = parameter_field(
@@ -138,7 +138,7 @@ class NmpcSettings:
         "lift_off_com_offset_m), com_ahead (COM ahead of the front "
         "ankle by lift_off_com_offset_m), duration (after lift_off_duration_s), never (the paper: no "
         "rule)")
-    lift_off_force_fraction: float = parameter_field(0.1, "1", "rear_force rule threshold", 0.0, 1.0)
+    lift_off_force_fraction: float = parameter_field(0.03, "1", "rear_force rule threshold", 0.0, 1.0)
     lift_off_com_offset_m: float = parameter_field(0.02, "m", "com_ahead rule offset", -0.5, 0.5)
     lift_off_duration_s: float = parameter_field(0.3, "s", "duration rule", 0.0)
     # -- numerics --------------------------------------------------------------------------
@@ -152,7 +152,7 @@ class NmpcSettings:
         "rad/s^2, forces in N) is below this", 0.0)
     sqp_tol_du: float = parameter_field(1e-2, "1", "sqp: stopping tolerance on the dual "
                                         "infeasibility", 0.0)
-    sqp_max_iter: int = parameter_field(10, "1", "iterations of the sqp solver", 1, 1000)
+    sqp_max_iter: int = parameter_field(15, "1", "iterations of the sqp solver", 1, 1000)
     ipopt_hessian: str = parameter_field("gauss-newton", "", "ipopt's Hessian: gauss-newton or "
                                          "exact")
     jit: bool = parameter_field(False, "", "compile the NLP's functions to C (gcc) and cache them")

@@ -1,0 +1,144 @@
+"""Closed-loop scenario campaign of the NMPC on the plant (components.plant.Plant).
+
+Drives Plant + Controller directly (the same port contract as the co-simulation master) over the
+scenarios of docs/nmpc.md and prints one line per scenario plus a JSON file with every figure:
+steps, treads reached, fell and why, the smallest CoP margin, the largest torque, the largest
+|torso angle| at the macro steps, the smallest COM velocity, solve times and failures.
+
+    .venv/bin/python benchmarks/nmpc_scenarios.py [--set NAME=VALUE ...] [--only flat,up3]
+        [--seeds 10] [--jobs 2] [--json out.json]
+
+Success of a scenario (the brief's criteria): not fallen, every CoP inside its foot at every
+macro step (zmp_inside_fraction = 1), |u| <= 350 N m, torso within +-3 deg, COM vx >= 0 and all
+treads reached.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import multiprocessing
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:  # run as a script from a fresh clone
+    sys.path.insert(0, str(ROOT))
+
+RISE_RUN_PAPER = (0.35, 0.2)  # Section 6 as written
+RISE_RUN_SWAPPED = (0.2, 0.35)
+
+
+def _stairs(rise, run, up, down, landing=1.0):
+    pairs = [f"{rise}:{run}"] * up + ([f"0:{landing}"] if landing else []) + [f"-{rise}:{run}"] * down
+    return ",".join(pairs)
+
+
+SCENARIOS = {
+    "flat": ({}, 24.0, 0, 0),
+    "up1": ({"stairs": "0.1:0.35"}, 8.0, 1, 0),
+    "paper_written": ({"stairs": _stairs(*RISE_RUN_PAPER, 3, 3)}, 20.0, 3, 3),
+    "paper_swapped": ({"stairs": _stairs(*RISE_RUN_SWAPPED, 3, 3)}, 20.0, 3, 3),
+    "everyday": ({"stairs": _stairs(0.17, 0.30, 6, 6)}, 30.0, 6, 6),
+}
+
+
+def random_scenario(seed: int):
+    return ({"random_stairs_seed": seed, "random_rise_min": 0.05, "random_rise_max": 0.30,
+             "random_run_min": 0.25, "random_run_max": 0.45}, 30.0, 5, 5)
+
+
+def run_one(args) -> dict:
+    name, plant_params, duration, ups, downs, controller_params = args
+    import numpy as np
+
+    from components.controller.nmpc import Controller
+    from components.plant import Plant
+
+    plant = Plant("plant")
+    plant.set_parameters(plant_params)
+    plant.initialize(0.0)
+    controller = Controller("controller")
+    controller.set_parameters(controller_params)
+    controller.initialize(0.0)
+    names = [p.name for p in Controller.input_ports()]
+    start = time.perf_counter()
+    torso = 0.0
+    steps = int(round(duration / 0.03))
+    k = 0
+    for k in range(steps):
+        out = plant.get_outputs()
+        controller.set_inputs({n: out[n] for n in names})
+        controller.do_step(k * 0.03, 0.03)
+        command = controller.get_outputs()
+        plant.set_inputs({**{f"u[{i}]": command[f"u[{i}]"] for i in range(1, 6)},
+                          "lift_off_request": command["lift_off_request"]})
+        plant.do_step(k * 0.03, 0.03)
+        out = plant.get_outputs()
+        torso = max(torso, abs(math.degrees(out["theta[3]"])))
+        if out["fallen"]:
+            break
+    summary = plant.summary()
+    summary.update(controller.summary())
+    summary.update(scenario=name, sim_time_s=round((k + 1) * 0.03, 3),
+                   wall_time_s=round(time.perf_counter() - start, 1), max_torso_deg=round(torso, 2),
+                   treads_up_needed=ups, treads_down_needed=downs)
+    summary["success"] = bool(
+        not summary["fell"] and summary["zmp_inside_fraction"] >= 1.0
+        and summary["max_abs_torque_nm"] <= 350.0 + 1e-9 and torso <= 3.0 + 1e-9
+        and summary["min_com_vx"] >= -1e-9 and summary["stairs_ascended"] >= ups
+        and summary["stairs_descended"] >= downs
+        and (ups or downs or summary["steps"] >= 20))
+    if name.startswith("random"):
+        summary["stairs"] = plant.terrain_description()
+    return summary
+
+
+def _parse_value(text: str):
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        return text
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                        help="controller parameter (JSON value)")
+    parser.add_argument("--only", default="", help="comma-separated scenario names")
+    parser.add_argument("--seeds", type=int, default=10, help="random-stairs seeds")
+    parser.add_argument("--jobs", type=int, default=2)
+    parser.add_argument("--json", default="", help="write every figure to this file")
+    args = parser.parse_args(argv)
+    controller_params = {}
+    for item in args.set:
+        key, _, value = item.partition("=")
+        controller_params[key] = _parse_value(value)
+    jobs = [(n, *s, controller_params) for n, s in SCENARIOS.items()]
+    jobs += [(f"random{seed}", *random_scenario(seed), controller_params)
+             for seed in range(args.seeds)]
+    if args.only:
+        wanted = set(args.only.split(","))
+        jobs = [j for j in jobs if j[0] in wanted]
+    with multiprocessing.get_context("spawn").Pool(args.jobs) as pool:
+        results = pool.map(run_one, jobs, chunksize=1)
+    for r in results:
+        times = r["nmpc_solve_ms"]
+        print(f"{r['scenario']:14s} {'OK  ' if r['success'] else 'FAIL'} fell={str(r['fell'])[0]} "
+              f"steps={r['steps']:2d} up={r['stairs_ascended']}/{r['treads_up_needed']} "
+              f"down={r['stairs_descended']}/{r['treads_down_needed']} "
+              f"t={r['sim_time_s']:5.2f} cop_margin={r['min_zmp_margin_m']:+.3f} "
+              f"|u|max={r['max_abs_torque_nm']:5.1f} torso={r['max_torso_deg']:5.2f} "
+              f"vx_min={r['min_com_vx']:+.2f} ms={times['median']:.1f}/{times['p95']:.1f} "
+              f"fail={r['solver_failures']} {(r['fall_reason'] or '')[:90]}")
+    print(f"success {sum(r['success'] for r in results)}/{len(results)}")
+    if args.json:
+        Path(args.json).write_text(json.dumps({"controller": controller_params,
+                                               "results": results}, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
