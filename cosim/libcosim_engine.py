@@ -294,7 +294,11 @@ def execute(system: System, out: Path, progress: bool | None = False, observers=
             steps += 1
         status = "stopped" if stop_reason is not None else "completed"
     except _StepFailed as failure:
-        error = _failure(failure, system, last_errors(), view, phase)
+        errors = last_errors()
+        if any(errors[n].get("type") == "KeyboardInterrupt" for n in system.order if n in errors):
+            status, stop_reason = "interrupted", "interrupted (Ctrl-C)"  # raised inside an FMU
+        else:
+            error = _failure(failure, system, errors, view, phase)
     except LibcosimError as failure:
         error = {"type": "LibcosimError", "message": str(failure), "instance": None, "phase": phase,
                  "time_s": to_seconds(view.tick), "traceback": traceback.format_exc()}

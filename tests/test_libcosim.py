@@ -145,3 +145,15 @@ def test_the_reference_walker_under_libcosim_walks_like_native_jacobi(tmp_path):
             assert a[column][1:] == b[column][1:] and a[column][0] == 0.0
         else:
             assert a[column] == b[column], column
+
+
+def test_an_interrupt_inside_an_fmu_under_libcosim_ends_the_run_as_interrupted(tmp_path):
+    from cosim import RunInterrupted
+    config = {"stop_time": 0.3, "instances": {"faulty": {
+        "component": "components.examples:Faulty",
+        "parameters": {"fail_at": 0.06, "failure": "interrupt"}}}}
+    with pytest.raises(RunInterrupted) as interrupted:
+        run_system(config, tmp_path, engine="libcosim")
+    assert interrupted.value.result.status == "interrupted"
+    assert interrupted.value.result.sim_time_s == 0.06
+    assert json.loads((tmp_path / "summary.json").read_text())["status"] == "interrupted"
