@@ -37,6 +37,7 @@ class CsvRecorder:
         self.path = Path(path)
         self.columns = tuple(columns)
         self.rows = 0
+        self.last_tick: int | None = None  # master tick of the last row written
         self._file = None
         self._writer = None
         self._getters = [(c.instance, c.port.name, c.port.causality == "input", c.port.type)
@@ -64,6 +65,7 @@ class CsvRecorder:
         self._writer.writerow(row)
         self._file.flush()
         self.rows += 1
+        self.last_tick = master.tick
 
     def close(self) -> None:
         if self._file is not None and not self._file.closed:

@@ -11,6 +11,8 @@ raised again so a script still stops). Components are terminated in `finally`.
 from __future__ import annotations
 
 import platform
+import signal
+import threading
 import time
 import traceback
 from dataclasses import dataclass, field
@@ -68,6 +70,59 @@ class RunResult:
             error = self.error or {}
             raise SimulationError(error.get("message", "the run failed"))
         return self
+
+
+class _InterruptGuard:
+    """Holds SIGINT and SIGTERM while a communication point's row is written (`with guard:`) and
+    delivers them right after, so an interrupt never lands between a row and the recorder's note
+    of it (a row lost or written twice). Outside the guarded block a signal goes to the handler
+    that was there before, at once. Installed for the whole run (`install`/`uninstall`), and only
+    in the main thread, where Python runs signal handlers.
+    """
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self):
+        self.previous: dict = {}
+        self.holding = False
+        self.pending = None
+
+    def install(self) -> None:
+        if threading.current_thread() is threading.main_thread():
+            self.previous = {s: signal.getsignal(s) for s in self.SIGNALS}
+            for s in self.SIGNALS:
+                signal.signal(s, self._on_signal)
+
+    def uninstall(self) -> None:
+        for s, handler in self.previous.items():
+            signal.signal(s, handler)
+        self.previous = {}
+
+    def _on_signal(self, signum, frame):
+        if self.holding:
+            self.pending = (signum, frame)
+        else:
+            self._deliver(signum, frame)
+
+    def _deliver(self, signum, frame):
+        handler = self.previous.get(signum, signal.SIG_DFL)
+        if callable(handler):
+            handler(signum, frame)
+        elif handler == signal.SIG_DFL:
+            signal.signal(signum, signal.SIG_DFL)
+            signal.raise_signal(signum)
+
+    def __enter__(self):
+        self.holding = True
+        return self
+
+    def __exit__(self, *exc):
+        self.holding = False
+        if self.pending is not None:
+            signum, frame = self.pending
+            self.pending = None
+            self._deliver(signum, frame)
+        return False
 
 
 class SignalInterrupt(KeyboardInterrupt):
@@ -143,8 +198,11 @@ def _execute(system: System, out: Path, engine: str, progress: bool | None,
     interrupted_in = None
     wall_start = time.perf_counter()
 
+    guard = _InterruptGuard()
+
     def communication_point() -> str | None:
-        recorder.record(master)
+        with guard:
+            recorder.record(master)
         for observer in observers:
             observer.observe(master)
         bar.update(to_seconds(master.tick), master.steps_taken)
@@ -154,6 +212,7 @@ def _execute(system: System, out: Path, engine: str, progress: bool | None,
         return None
 
     try:
+        guard.install()
         recorder.open()
         master.instantiate()
         master.initialize()
@@ -179,6 +238,13 @@ def _execute(system: System, out: Path, engine: str, progress: bool | None,
                  "time_s": to_seconds(master.tick),
                  "traceback": traceback.format_exc()}
     finally:
+        guard.uninstall()
+        if master.initialized and recorder.last_tick != master.tick:
+            # an interrupt between a completed step and its row: write the row it computed
+            try:
+                recorder.record(master)
+            except Exception:  # noqa: BLE001 - the summary below still gets written
+                pass
         summaries, summary_errors = master.summaries()
         terminate_errors = master.terminate()
         recorder.close()
