@@ -1,12 +1,43 @@
-"""The NMPC's OCP: construction, parameter layout, and a converged solve (fast)."""
+"""The NMPC's OCP: its constraint functions at known states have the right signs; the solvers agree.
 
+Physics-style checks: a CoP inside/outside the foot, a shank crossing a stair nose, a foot over a
+tread's edge, the swing-velocity envelopes of (12)-(13), the touchdown maps against the model.
+"""
+
+import casadi as ca
 import numpy as np
 import pytest
 
 from components.biped_model import BipedModel
-from components.controller.ocp import LAYOUT, SINGLE_SUPPORT, DOUBLE_SUPPORT, PhaseOcp
+from components.controller.ocp import (DOUBLE_SUPPORT, LAYOUT, SINGLE_SUPPORT, PhaseOcp,
+                                       SwingGeometry, touchdown_maps)
 from components.controller.settings import NmpcSettings
-from components.controller.solver import STATUS_OK, RealTimeIteration
+from components.controller.solver import Ipopt, RealTimeIteration, SqpMethod
+from components.controller.terrain_view import StairReading, TerrainView
+
+SETTINGS = NmpcSettings()
+MODEL = BipedModel()
+MID_STANCE = np.array([0.25, -0.25, 0.0, -0.4, 0.5])  # rad: swing foot behind, 7 cm up
+MID_STANCE_RATE = np.array([0.3, 0.3, 0.0, 0.0, 0.0])  # rad/s: the body moves forward ~0.3 m/s
+
+
+def flat_parameters(theta=MID_STANCE, theta_dot=MID_STANCE_RATE, phase=SINGLE_SUPPORT):
+    view = TerrainView(SETTINGS)
+    reading = StairReading(0.0, 0.0, 0.0, 50.0, 0.0, 50.0, 1000.0)
+    view.update(reading)
+    points = MODEL.points(theta)
+    front = points["ankle_swing"][1] if phase == DOUBLE_SUPPORT else None
+    terrain = view.parameters(reading, 0.0, points["hip"][1], front, "here")
+    terrain.update(v_ref=0.35, w_v=SETTINGS.com_velocity_weight, w_f=SETTINGS.foothold_weight,
+                   xi_offset=SETTINGS.foothold_offset_m, w_td=SETTINGS.touchdown_weight,
+                   lift_flag=0.0, td_enable=1.0)
+    maps = touchdown_maps(MODEL, theta, theta_dot, theta, theta_dot)
+    return LAYOUT.pack(theta, theta_dot, MODEL.p, terrain, maps)
+
+
+@pytest.fixture(scope="module")
+def ssp():
+    return PhaseOcp(SETTINGS, SINGLE_SUPPORT)
 
 
 def test_bad_settings_name_the_field():
@@ -16,11 +47,122 @@ def test_bad_settings_name_the_field():
         NmpcSettings(solver="fmincon")
     with pytest.raises(ValueError, match="hip_height_min_m"):
         NmpcSettings(hip_height_min_m=1.0, hip_height_max_m=0.9)
+    with pytest.raises(ValueError, match="beta_min"):
+        NmpcSettings(beta_min=20.0)
 
 
 @pytest.mark.parametrize("phase", [SINGLE_SUPPORT, DOUBLE_SUPPORT])
 def test_ocp_builds_with_the_paper_horizon(phase):
-    ocp = PhaseOcp(NmpcSettings(), phase)
+    ocp = PhaseOcp(SETTINGS, phase)
     assert ocp.P.numel() == LAYOUT.size
     assert ocp.lbg.shape == ocp.ubg.shape == (ocp.ng,)
-    assert ocp.split(np.arange(ocp.nw, dtype=float))["a"].shape == (5, 5)
+    assert ocp.split(np.arange(ocp.nw, dtype=float))["a"].shape == (5, SETTINGS.Np)
+
+
+def _with_first_acceleration(ocp, P, acceleration):
+    w = ocp.initial_guess(MID_STANCE, MID_STANCE_RATE, P)
+    parts = ocp.split(w)
+    parts["a"][:, 0] = acceleration
+    return ocp.consistent(ocp.join(parts["a"], None, parts["s"], parts["sigma"], parts["t"],
+                                   parts["c"], parts["e"]), P)
+
+
+def test_cop_rows_are_positive_inside_the_foot_and_negative_outside(ssp):
+    """The stage-0 CoP rows (u1 + m Fz <= 0, u1 + (w - m) Fz >= 0) against the CoP itself."""
+    P = flat_parameters()
+    heel = ssp.block_rows("cop_heel", 0)[0]
+    toe = ssp.block_rows("cop_toe", 0)[0]
+    outside = inside = False
+    for ankle_torque in np.linspace(20.0, -140.0, 33):  # CoP from behind the heel past the toe
+        acceleration = MODEL.ssp_acceleration(MID_STANCE, MID_STANCE_RATE,
+                                              [ankle_torque, 0.0, 0.0, 0.0, 0.0])
+        w = _with_first_acceleration(ssp, P, acceleration)
+        values = dict(zip(ssp.evaluate.name_out(), ssp.evaluate(w, P)))
+        cop = float(np.asarray(values["cop"]).ravel()[0])
+        g = np.asarray(values["g"]).ravel()
+        margin = SETTINGS.cop_margin_m
+        feasible = g[heel] <= 1e-12 and g[toe] >= -1e-12
+        assert feasible == (margin - 1e-9 <= cop <= MODEL.foot_length - margin + 1e-9), cop
+        inside |= feasible
+        outside |= not feasible
+    assert inside and outside  # both signs were seen
+
+
+def test_shank_crossing_the_stair_nose_has_negative_clearance():
+    geometry = SwingGeometry(SETTINGS, 0.2)
+    corner = (0.30, 0.20)  # the nose of a 0.2 m riser 0.3 m ahead
+    clear = lambda ankle, knee: float(geometry.shank_corner_clearance(
+        ca.DM(ankle), ca.DM(knee), *corner))
+    assert clear((0.10, 0.05), (0.20, 0.55)) > 0.0   # shank behind the nose
+    assert clear((0.20, 0.05), (0.45, 0.50)) < 0.0   # shank through the nose
+    assert clear((0.35, 0.25), (0.50, 0.75)) > 0.0   # ankle above the tread
+
+
+def test_point_and_landing_clearance_signs():
+    st = SETTINGS
+    geometry = SwingGeometry(st, 0.2)
+    value = lambda p: float(geometry.point_clearance(ca.DM(p), 0.0, -1.0, 0.30, 0.03))
+    assert value((0.10, 0.05)) > 0.0                # above the tread by more than 3 cm
+    assert value((0.10, 0.01)) < 0.0                # too low over the tread
+    assert value((0.40, -0.10)) > 0.0               # beyond its nose (by the edge margin)
+    rows = lambda heel: [float(r) for r in geometry.landing_clearance(
+        ca.DM(heel), ca.DM(heel) + ca.DM([0.2, 0.0]), -0.2, 0.30, 0.65)]
+    assert min(rows((0.35, -0.2))) > 0.0            # on the tread, clear of both ends
+    assert min(rows((0.29, -0.2))) < 0.0            # heel at the tread's start (the edge)
+    assert min(rows((0.50, -0.2))) < 0.0            # toe past the tread's end
+
+
+def test_swing_envelopes_12_13_signs():
+    geometry = SwingGeometry(SETTINGS, 0.2)
+    terrain = {"y_start": 0.0, "dest_z": 0.0, "h_apex": 0.06, "dest_lo": 0.0}
+    rows = lambda ankle, velocity, vx: np.array(geometry.velocity_envelopes(
+        ca.DM(ankle), ca.DM(velocity), vx, terrain)).ravel()
+    # at the apex, behind the stance ankle, moving forward within [4, 15] v and rising
+    assert rows((-0.2, 0.06), (2.0, 0.9), 0.3).min() > 0.0
+    # too slow horizontally for beta_min = 4
+    assert rows((-0.2, 0.06), (0.5, 0.9), 0.3)[0] < 0.0
+    # behind the stance ankle the foot must rise (13): falling violates it
+    assert rows((-0.2, 0.03), (2.0, -0.5), 0.3)[2] < 0.0
+    # ahead of the stance ankle and over the destination, rising violates the landing bound
+    assert rows((0.2, 0.03), (1.0, 0.5), 0.3)[3] < 0.0
+    # far above the apex: the height cap is violated
+    assert rows((0.0, 0.2), (1.0, 0.0), 0.3)[4] < 0.0
+
+
+def test_touchdown_maps_match_the_model():
+    rng = np.random.default_rng(3)
+    theta = np.deg2rad([20.0, -15.0, 1.0, -25.0, 5.0])
+    theta_dot = rng.normal(0.0, 0.5, 5)
+    u = rng.normal(0.0, 50.0, 5)
+    maps = touchdown_maps(MODEL, theta, theta_dot, theta, theta_dot)
+    v_plus, impulse = MODEL.impact_map(theta, theta_dot)
+    acceleration, front = MODEL.dsp_dynamics(theta, v_plus, u)
+    rear = MODEL.stance_ground_force(theta, v_plus, acceleration, front)
+    assert np.allclose(maps[:20].reshape(4, 5) @ u + maps[20:24], np.r_[front, rear])
+    assert np.allclose(maps[48:58].reshape(2, 5) @ theta_dot, impulse)
+    assert np.isclose(maps[58:63] @ theta_dot, v_plus[2])
+
+
+def test_converged_solvers_agree_and_rti_stays_close(ssp):
+    """sqpmethod and ipopt reach the same first torque; one real-time iteration from the
+    shifted converged solution of the previous step stays close to the converged one."""
+    P = flat_parameters()
+    guess = ssp.initial_guess(MID_STANCE, MID_STANCE_RATE, P)
+    sqp = SqpMethod(ssp, 100).solve(P, guess)
+    ipopt = Ipopt(ssp).solve(P, guess)
+    u_sqp = np.asarray(ssp.evaluate(sqp.w, P)[0])[:, 0]
+    u_ipopt = np.asarray(ssp.evaluate(ipopt.w, P)[0])[:, 0]
+    assert sqp.usable and ipopt.usable
+    assert np.max(np.abs(u_sqp - u_ipopt)) < 1.0
+    # next step: the state the prediction expected, the previous solution shifted
+    values = dict(zip(ssp.evaluate.name_out(), ssp.evaluate(sqp.w, P)))
+    theta1 = np.asarray(values["q"])[:, 1]
+    theta_dot1 = np.asarray(values["v"])[:, 1]
+    P1 = flat_parameters(theta1, theta_dot1)
+    shifted = ssp.shifted(sqp.w)
+    converged = SqpMethod(ssp, 100).solve(P1, shifted)
+    rti = RealTimeIteration(ssp, 1).solve(P1, shifted)
+    u_conv = np.asarray(ssp.evaluate(converged.w, P1)[0])[:, 0]
+    u_rti = np.asarray(ssp.evaluate(rti.w, P1)[0])[:, 0]
+    assert rti.usable
+    assert np.max(np.abs(u_rti - u_conv)) < 10.0  # N m

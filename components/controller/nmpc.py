@@ -17,13 +17,14 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from components.biped_model import BipedModel, relabel
-from components.component import Component, Port, vector_ports
+from components.component import Component, ComponentError, Port, vector_ports
 from components.controller.lift_off import DoubleSupportState, lift_off_requested
 from components.controller.ocp import (DOUBLE_SUPPORT, LAYOUT, SINGLE_SUPPORT, PhaseOcp,
                                        touchdown_maps)
 from components.controller.settings import NmpcSettings
 from components.controller.solver import (STATUS_FAILED, STATUS_LATE, STATUS_NOT_CONVERGED,
                                           STATUS_OK, make_solver)
+from components.controller.safety import TorqueProjection
 from components.controller.terrain_view import StairReading, TerrainView
 from components.robot import RobotParameters
 
@@ -53,6 +54,7 @@ class Nmpc:
         self.ocps = {phase: PhaseOcp(self.settings, phase, self.robot)
                      for phase in (SINGLE_SUPPORT, DOUBLE_SUPPORT)}
         self.solvers = {phase: make_solver(ocp) for phase, ocp in self.ocps.items()}
+        self.projection = TorqueProjection(self.settings, self.model)
         # cold starts (phase changes) may iterate longer
         if self.settings.solver == "sqp-rti":
             from components.controller.solver import RealTimeIteration
@@ -124,10 +126,11 @@ class Nmpc:
 
     def _destination(self, theta, theta_dot, reading, points) -> str:
         """The tread the swing foot aims at: the one whose landing window holds the foothold target
-        (capture point + offset, from the measured state); chosen afresh while the swing heel is
-        behind the stance heel, then kept for the rest of the swing."""
+        (capture point + offset, from the measured state) at the start of the swing, then kept
+        (a destination that changes mid-swing moves y0 and H_m of (12)-(13) under the foot);
+        it only moves on to the next tread once the heel is past the stance tread's window."""
         mem = self.memory
-        if points["ankle_swing"][0] > 0.0 and mem.get("destination") is not None:
+        if mem.get("destination") is not None and mem.get("destination_stance") == reading.stance_x:
             low, high = self.terrain.landing_windows(reading)["here"]
             if mem["destination"] == "here" and points["ankle_swing"][0] > high:
                 mem["destination"] = "ahead"  # already past the stance tread's window
@@ -137,13 +140,14 @@ class Nmpc:
         omega = np.sqrt(self.robot.gravity_mps2 / max(float(com[1]), 0.3))
         target = float(com[0]) + com_vx / omega + self.settings.foothold_offset_m
         mem["destination"] = self.terrain.choose_destination(reading, target)
+        mem["destination_stance"] = reading.stance_x
         return mem["destination"]
 
-    def _near_touchdown(self, theta, P) -> bool:
-        """The swing heel is ahead of the stance ankle and within 3 cm of its destination tread."""
+    def _near_touchdown(self, theta, P, height: float = 0.03) -> bool:
+        """The swing heel is ahead of the stance ankle and within `height` of its destination."""
         ankle = self.model.points(theta)["ankle_swing"]
         dest_z = float(P[LAYOUT.slices["dest_z"]][0])
-        return ankle[0] > 0.0 and ankle[1] - dest_z < 0.03
+        return ankle[0] > 0.0 and ankle[1] - dest_z < height
 
     def _lift_flag(self, theta, theta_dot, reading) -> float:
         """1.0 when the swing foot rests on a tread behind the stance foot (just lifted off)."""
@@ -297,6 +301,13 @@ class Nmpc:
             mem["lam"] = None
             if status not in (STATUS_FAILED, STATUS_LATE):
                 status = STATUS_FAILED
+        if st.torque_projection:
+            lift = bool(P[LAYOUT.slices["lift_flag"]][0] > 0.5) if phase == SINGLE_SUPPORT else False
+            td_map = None
+            if phase == SINGLE_SUPPORT and self._near_touchdown(theta, P, 0.02):
+                td_map = np.asarray(P[LAYOUT.slices["touchdown"]])[:24]
+            u, changed = self.projection.project(u, theta, theta_dot, phase, lift, td_map)
+            mem["projections"] = mem.get("projections", 0) + int(changed)
         u = np.clip(u, -st.torque_limit_nm, st.torque_limit_nm)
         mem["last_u"] = u.tolist()
         mem["phase"], mem["stance_x"] = phase, reading.stance_x
@@ -358,7 +369,10 @@ class Controller(Component):
     )
 
     def _initialize(self, start_time: float) -> None:
-        self.nmpc = Nmpc(self.parameters)
+        try:
+            self.nmpc = Nmpc(self.parameters)
+        except NotImplementedError as error:
+            raise ComponentError(f"{self.name}: {error}") from error
 
     def _do_step(self, current_time: float, step_size: float) -> None:
         theta = [self.inputs[f"theta[{i}]"] for i in range(1, 6)]

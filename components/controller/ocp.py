@@ -189,10 +189,12 @@ class SwingGeometry:
         # requirement fades out just above H_m (zero at 1.25 H_m), so H_m is the swing's maximum
         # height instead of the foot being driven up to twice it
         fade = smooth_max(1.0 - smooth_max(low - 1.0, 0.0, 0.05) / 0.25, 0.0, 0.05)
-        return s12, s12 * fade, s12, switch
+        cap = y0 + 1.4 * (terrain["h_apex"] - y0) - y_e  # H_m is the swing's maximum height
+        return s12, s12 * fade, s12, switch, cap
 
     def velocity_envelopes(self, swing_ankle, swing_velocity, com_vx, terrain):
-        """(12) and (13) as rows >= 0: [xdot - b_min v s, b_max v s - xdot, lift, landing].
+        """(12) and (13) as rows >= 0: [xdot - b_min v s, b_max v s - xdot, lift, landing, and the
+        height cap y_e <= y0 + 1.4 (H_m - y0)].
 
         (13) is read with the landing bound NEGATIVE (the paper's text: "during landing it should be
         negative"): behind the stance ankle ydot >= delta sin(pi|x_e - x_b|) s, ahead of it
@@ -203,7 +205,7 @@ class SwingGeometry:
         st = self.settings
         x_e, y_e = swing_ankle[0], swing_ankle[1]
         xdot, ydot = swing_velocity[0], swing_velocity[1]
-        s12, s_lift, s_land, switch = self.envelope_height(y_e, x_e, terrain)
+        s12, s_lift, s_land, switch, cap = self.envelope_height(y_e, x_e, terrain)
         horizontal_low = xdot - st.beta_min * com_vx * s12
         horizontal_high = st.beta_max * com_vx * s12 - xdot
         # sin(pi |dx|) * sign as sin(pi dx): behind (dx < 0) the bound is +delta |sin|, ahead -delta |sin|
@@ -214,7 +216,7 @@ class SwingGeometry:
         # the stance tread when descending, the foot must first clear that tread's nose)
         over_destination = logistic(x_e - terrain["dest_lo"], st.switch_width_m)
         landing = bound * over_destination - ydot + relax * (1.0 - switch)
-        return ca.vertcat(horizontal_low, horizontal_high, lift, landing)
+        return ca.vertcat(horizontal_low, horizontal_high, lift, landing, cap)
 
     def point_clearance(self, point, z_tread, x_low, x_high, height=0.0):
         """>= 0 when `point` is `height` above the tread [x_low, x_high] x {z_tread} or beside it
@@ -289,7 +291,9 @@ class PhaseOcp:
             raise ValueError(f"phase must be 0 (single) or 1 (double support), got {phase!r}")
         if settings.model != "exact":
             raise NotImplementedError(
-                f'model "{settings.model}": only the "exact" predictor is built into the OCP yet')
+                f'"model" = "{settings.model}": only the "exact" predictor (the hand-derived '
+                f'dynamics, its parameters as NLP parameters) is built into the OCP yet; the RBF '
+                f'predictor needs the identifier\'s network as a CasADi function')
         self.settings = settings
         self.phase = phase
         self.robot = robot or RobotParameters()

@@ -155,6 +155,9 @@ class NmpcSettings:
     sqp_max_iter: int = parameter_field(15, "1", "iterations of the sqp solver", 1, 1000)
     ipopt_hessian: str = parameter_field("gauss-newton", "", "ipopt's Hessian: gauss-newton or "
                                          "exact")
+    torque_projection: bool = parameter_field(
+        True, "", "project the applied torque onto the OCP's own constraints at the measured state "
+        "(linear in it; safety.py) when the SQP stopped short of them")
     jit: bool = parameter_field(False, "", "compile the NLP's functions to C (gcc) and cache them")
     regularization: float = parameter_field(1e-6, "1", "Levenberg-Marquardt term added to the "
                                             "Gauss-Newton Hessian", 0.0)

@@ -127,8 +127,10 @@ class SqpMethod(_Base):
         jac = ca.jacobian(ocp.g, ocp.w)
         jac_fg = self._function("nlp_jac_fg", [ocp.w, ocp.P], [ocp.f, grad, ocp.g, jac],
                                 ["x", "p"], ["f", "grad_f_x", "g", "jac_g_x"])
-        self._nlp_function = self._function("nlp", [ocp.w, ocp.P], [ocp.f, ocp.g], ["x", "p"],
-                                            ["f", "g"])
+        # the NLP itself stays a CasADi (SX) function: sqpmethod derives its Lagrangian gradient
+        # from it (a compiled external has no derivatives); the expensive derivatives are given
+        self._nlp_function = ca.Function("nlp", [ocp.w, ocp.P], [ocp.f, ocp.g], ["x", "p"],
+                                         ["f", "g"])
         self._options = {
             "qpsol": "qpoases", "qpsol_options": dict(_QUIET_QPOASES, nWSR=500),
             "hess_lag": hess, "jac_fg": jac_fg, "max_iter": max_iter, "print_time": False,

@@ -1,0 +1,156 @@
+"""Solve-time benchmark of the NMPC's solver options on the full problem (not a timed test).
+
+1. Records the OCPs of a closed-loop run of the default controller on the plant over stairs
+   (single and double support, swing envelopes, stair-edge clearances, touchdown rows): for
+   every control step the phase, the parameter vector, the warm start the controller used and
+   the solution it applied.
+2. Replays every recorded problem through each solver option from the same warm start and
+   reports, side by side, median / p95 / max solve time per step, the failures, and how far the
+   first torque is from a tightly converged reference (ipopt, exact Hessian, tol 1e-9).
+
+    .venv/bin/python benchmarks/nmpc_solve.py [--seconds 4] [--stairs 0.2:0.35,...] [--jit]
+        [--json out.json]
+
+The targets (brief): median < 5 ms and p95 < 30 ms per step on this 2-core machine.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+import casadi as ca  # noqa: E402
+import numpy as np  # noqa: E402
+
+from components.controller import codegen  # noqa: E402
+from components.controller.nmpc import Controller  # noqa: E402
+from components.controller.ocp import PhaseOcp  # noqa: E402
+from components.controller.settings import NmpcSettings  # noqa: E402
+from components.controller.solver import Ipopt, RealTimeIteration, SqpMethod  # noqa: E402
+from components.plant import Plant  # noqa: E402
+
+
+def record(seconds: float, stairs: str, controller_params: dict) -> list[tuple]:
+    """(phase, P, guess, lam, u_applied) of every control step of a closed-loop run."""
+    plant = Plant("plant")
+    plant.set_parameters({"stairs": stairs})
+    plant.initialize(0.0)
+    controller = Controller("controller")
+    controller.set_parameters(controller_params)
+    controller.initialize(0.0)
+    names = [p.name for p in Controller.input_ports()]
+    problems = []
+    for k in range(int(round(seconds / 0.03))):
+        out = plant.get_outputs()
+        controller.set_inputs({n: out[n] for n in names})
+        controller.do_step(k * 0.03, 0.03)
+        phase, P, guess, lam = controller.nmpc.last_problem
+        command = controller.get_outputs()
+        problems.append((phase, P.copy(), np.asarray(guess).copy(),
+                         None if lam is None else np.asarray(lam).copy()))
+        plant.set_inputs({**{f"u[{i}]": command[f"u[{i}]"] for i in range(1, 6)},
+                          "lift_off_request": command["lift_off_request"]})
+        plant.do_step(k * 0.03, 0.03)
+        if plant.get_outputs()["fallen"]:
+            break
+    return problems
+
+
+def first_torque(ocp: PhaseOcp, w, P) -> np.ndarray:
+    return np.asarray(ocp.evaluate(w, P)[0])[:, 0]
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seconds", type=float, default=4.0)
+    parser.add_argument("--stairs", default="0.2:0.35,0.2:0.35,0.2:0.35")
+    parser.add_argument("--jit", action="store_true", help="also the jit-compiled variants")
+    parser.add_argument("--json", default="")
+    args = parser.parse_args(argv)
+
+    base = NmpcSettings()
+    problems = record(args.seconds, args.stairs, {})
+    print(f"recorded {len(problems)} control steps ({sum(p[0] == 0 for p in problems)} single, "
+          f"{sum(p[0] == 1 for p in problems)} double support) on stairs {args.stairs!r}")
+
+    variants = [
+        ("sqp-rti (1 iteration)", dict(solver="sqp-rti", rti_iterations=1)),
+        ("sqp-rti (<= 3, early exit)", dict(solver="sqp-rti", rti_iterations=3,
+                                            rti_step_tolerance=1.0)),
+        ("sqp (sqpmethod, default)", dict(solver="sqp")),
+        ("ipopt (Gauss-Newton)", dict(solver="ipopt", ipopt_hessian="gauss-newton")),
+        ("ipopt (exact Hessian)", dict(solver="ipopt", ipopt_hessian="exact")),
+    ]
+    if args.jit:
+        variants += [(name + " + jit", dict(options, jit=True)) for name, options in variants[:3]]
+
+    ocps = {phase: PhaseOcp(base, phase) for phase in (0, 1)}
+    # reference: ipopt with the exact Hessian, tightly converged, from the same warm start
+    reference = {phase: ca.nlpsol(f"reference_{phase}", "ipopt", ocp.nlp,
+                                  {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes",
+                                   "ipopt.tol": 1e-9, "ipopt.max_iter": 500})
+                 for phase, ocp in ocps.items()}
+    u_ref = []
+    for phase, P, guess, lam in problems:
+        ocp = ocps[phase]
+        r = reference[phase](x0=guess, p=P, lbg=ocp.lbg, ubg=ocp.ubg, lbx=ocp.lbw, ubx=ocp.ubw)
+        ok = reference[phase].stats()["return_status"] in ("Solve_Succeeded",
+                                                           "Solved_To_Acceptable_Level")
+        u_ref.append(first_torque(ocp, np.asarray(r["x"]).ravel(), P) if ok else None)
+
+    rows = []
+    for name, options in variants:
+        settings = base.with_(**options)
+        compile_start = time.perf_counter()
+        codegen.COMPILE_SECONDS.clear()
+        solvers = {}
+        for phase in (0, 1):
+            ocp = PhaseOcp(settings, phase)
+            if settings.solver == "sqp-rti":
+                solvers[phase] = (ocp, RealTimeIteration(ocp, settings.rti_iterations,
+                                                         settings.rti_step_tolerance))
+            elif settings.solver == "sqp":
+                solvers[phase] = (ocp, SqpMethod(ocp, settings.sqp_max_iter))
+            else:
+                solvers[phase] = (ocp, Ipopt(ocp, settings.ipopt_hessian))
+        build_s = time.perf_counter() - compile_start
+        compile_s = sum(codegen.COMPILE_SECONDS.values())
+        times, failures, errors = [], 0, []
+        for (phase, P, guess, lam), reference_u in zip(problems, u_ref):
+            ocp, solver = solvers[phase]
+            result = solver.solve(P, guess, lam)
+            times.append(result.time_ms)
+            if not result.usable:
+                failures += 1
+            elif reference_u is not None:
+                errors.append(float(np.max(np.abs(first_torque(ocp, result.w, P) - reference_u))))
+        t = np.array(times)
+        row = dict(solver=name, median_ms=float(np.median(t)), p95_ms=float(np.percentile(t, 95)),
+                   max_ms=float(t.max()), failures=failures, steps=len(t),
+                   torque_error_median_nm=float(np.median(errors)) if errors else None,
+                   torque_error_p90_nm=float(np.percentile(errors, 90)) if errors else None,
+                   build_s=round(build_s, 2), compile_s=round(compile_s, 2))
+        rows.append(row)
+
+    print(f"\n{'solver':32s} {'median':>7s} {'p95':>7s} {'max':>7s} {'fail':>5s} "
+          f"{'|du0| med/p90 (N m)':>20s} {'build/compile s':>16s}")
+    for r in rows:
+        err = (f"{r['torque_error_median_nm']:.2f}/{r['torque_error_p90_nm']:.2f}"
+               if r["torque_error_median_nm"] is not None else "-")
+        print(f"{r['solver']:32s} {r['median_ms']:7.2f} {r['p95_ms']:7.2f} {r['max_ms']:7.1f} "
+              f"{r['failures']:5d} {err:>20s} {r['build_s']:7.2f}/{r['compile_s']:.1f}")
+    print("(target: median < 5 ms, p95 < 30 ms)")
+    if args.json:
+        Path(args.json).write_text(json.dumps(rows, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,145 @@
+"""The NMPC Controller component on the plant (components.plant.Plant): ports, parameters, the
+plant's own checks on its torques, a short closed loop, pause/continue, and (slow) long walks."""
+
+import math
+
+import numpy as np
+import pytest
+
+from components.component import ComponentError
+from components.controller.nmpc import Controller
+from components.controller.solver import STATUS_OK
+from components.plant import Plant
+from components.plant_checks import assumption_margins
+
+INPUTS = [p.name for p in Controller.input_ports()]
+
+
+def make_loop(plant_parameters=None, controller_parameters=None):
+    plant = Plant("plant")
+    plant.set_parameters(plant_parameters or {})
+    plant.initialize(0.0)
+    controller = Controller("controller")
+    controller.set_parameters(controller_parameters or {})
+    controller.initialize(0.0)
+    return plant, controller
+
+
+def step(plant, controller, k):
+    out = plant.get_outputs()
+    controller.set_inputs({name: out[name] for name in INPUTS})
+    controller.do_step(k * 0.03, 0.03)
+    command = controller.get_outputs()
+    plant.set_inputs({**{f"u[{i}]": command[f"u[{i}]"] for i in range(1, 6)},
+                      "lift_off_request": command["lift_off_request"]})
+    plant.do_step(k * 0.03, 0.03)
+    return command, plant.get_outputs()
+
+
+def run(plant, controller, seconds, start=0):
+    commands = []
+    for k in range(start, start + int(round(seconds / 0.03))):
+        command, out = step(plant, controller, k)
+        commands.append(command)
+        if out["fallen"]:
+            break
+    return commands
+
+
+def test_port_table_is_the_contract():
+    names = {p.name: p for p in Controller.ports()}
+    for name in ("phase", "stance_tip_x", "stance_tip_z", "tread_here_z", "tread_here_end_x",
+                 "tread_ahead_z", "tread_ahead_x", "tread_ahead_depth"):
+        assert names[name].causality == "input"
+    assert all(names[f"theta[{i}]"].unit == "rad" for i in range(1, 6))
+    assert all(names[f"u[{i}]"].unit == "N.m" and names[f"u[{i}]"].causality == "output"
+               for i in range(1, 6))
+    for name, kind in (("lift_off_request", "Boolean"), ("solver_status", "Integer"),
+                       ("solver_failures", "Integer"), ("solve_time_ms", "Real"),
+                       ("cost", "Real"), ("lyapunov_value", "Real")):
+        assert names[name].causality == "output" and names[name].type == kind
+    assert names["Np"].start == 5 and names["Nc"].start == 4 and names["dt"].start == 0.03
+    assert names["Q"].start == 100.0 and names["R[1]"].start == 0.01
+
+
+def test_bad_parameters_give_errors_naming_them():
+    controller = Controller("controller")
+    with pytest.raises(ComponentError, match='no parameter named "Npp".*"Np"'):
+        controller.set_parameters({"Npp": 5})
+    with pytest.raises(ComponentError, match="Nc .* must not exceed Np"):
+        controller.set_parameters({"Np": 3, "Nc": 4})
+    with pytest.raises(ComponentError, match="solver must be one of"):
+        controller.set_parameters({"solver": "fmincon"})
+    controller.set_parameters({"model": "rbf"})
+    with pytest.raises(ComponentError, match='"model" = "rbf"'):
+        controller.initialize(0.0)
+
+
+def test_first_torque_passes_the_plants_own_checks():
+    """From the plant's double-support start: the controller's first torque, applied to the plant's
+    state, satisfies every assumption the plant checks (CoP in the rear foot, forces, limits)."""
+    plant, controller = make_loop()
+    out = plant.get_outputs()
+    controller.set_inputs({name: out[name] for name in INPUTS})
+    controller.do_step(0.0, 0.03)
+    command = controller.get_outputs()
+    u = [command[f"u[{i}]"] for i in range(1, 6)]
+    assert command["solver_status"] == STATUS_OK
+    assert max(abs(v) for v in u) <= 350.0
+    state = plant.hybrid_state.evolve(torques=tuple(u))
+    sample, _ = plant.backend.sample_at(state)
+    margins = assumption_margins(sample, plant.terrain, plant.checks)
+    assert min(margins.values()) >= 0.0, margins
+    cop = -u[0] / sample.stance_force[1]
+    assert 0.0 <= cop <= 0.2
+
+
+def test_short_closed_loop_keeps_every_cop_in_its_foot():
+    """From standing in double support through the lift-off into the first swing and touchdown."""
+    plant, controller = make_loop()
+    commands = run(plant, controller, 1.5)
+    summary = plant.summary()
+    assert not summary["fell"], summary["fall_reason"]
+    assert summary["steps"] >= 1
+    assert summary["zmp_inside_fraction"] == 1.0
+    assert summary["min_zmp_margin_m"] >= 0.0
+    assert summary["max_abs_torque_nm"] <= 350.0
+    assert any(c["lift_off_request"] for c in commands)
+    stats = controller.summary()
+    assert set(stats) == {"nmpc_solve_ms", "solver_failures"}
+    assert set(stats["nmpc_solve_ms"]) == {"median", "p95", "max"}
+    assert all(math.isfinite(c["lyapunov_value"]) and c["lyapunov_value"] >= 0.0 for c in commands)
+
+
+def test_a_paused_run_continues_identically():
+    """get_state/set_state of plant and controller (warm start included): continuing after a
+    restore gives the same torques as continuing straight on."""
+    plant, controller = make_loop()
+    run(plant, controller, 0.9)  # into single support
+    saved = (plant.get_state(), controller.get_state())
+    straight = [c["u[2]"] for c in run(plant, controller, 0.3, start=30)]
+    plant.set_state(saved[0])
+    controller.set_state(saved[1])
+    again = [c["u[2]"] for c in run(plant, controller, 0.3, start=30)]
+    assert np.allclose(straight, again, rtol=0.0, atol=1e-9)
+
+
+@pytest.mark.slow
+def test_walks_twenty_steps_on_flat_ground():
+    plant, controller = make_loop()
+    run(plant, controller, 24.0)
+    summary = plant.summary()
+    assert not summary["fell"], summary["fall_reason"]
+    assert summary["steps"] >= 20
+    assert summary["zmp_inside_fraction"] == 1.0
+    assert summary["max_abs_torque_nm"] <= 350.0
+    assert summary["min_com_vx"] >= 0.0
+
+
+@pytest.mark.slow
+def test_climbs_one_step():
+    plant, controller = make_loop({"stairs": "0.1:0.35"})
+    run(plant, controller, 8.0)
+    summary = plant.summary()
+    assert not summary["fell"], summary["fall_reason"]
+    assert summary["stairs_ascended"] == 1
