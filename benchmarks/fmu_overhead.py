@@ -85,12 +85,14 @@ def run_once(config: dict, engine: str, directory: Path) -> tuple[list[float], i
     return stamps.step_times_us(), result.steps_taken
 
 
-def measure(name: str, steps: int, repeats: int, cache: Path) -> dict:
+def measure(name: str, steps: int, repeats: int, cache: Path, keep_samples: bool = False) -> dict:
+    """keep_samples: also return each variant's step times, one list per repeat (`samples_us`)."""
     config = SYSTEMS[name](steps)
     fmu_config = as_fmus(config, cache)
     variants = {"native": (config, "native"), "fmpy": (fmu_config, "native"),
                 "libcosim": (config, "libcosim")}
     samples: dict[str, list[float]] = {v: [] for v in variants}
+    per_repeat: dict[str, list[list[float]]] = {v: [] for v in variants}
     taken: dict[str, int] = {}
     with tempfile.TemporaryDirectory() as work:
         for variant, (cfg, engine) in variants.items():  # warm-up: imports, first builds
@@ -99,6 +101,7 @@ def measure(name: str, steps: int, repeats: int, cache: Path) -> dict:
             for variant, (cfg, engine) in variants.items():
                 times, taken[variant] = run_once(cfg, engine, Path(work) / f"{variant}_{repeat}")
                 samples[variant] += times
+                per_repeat[variant].append(times)
     result = {"steps_per_run": taken, "repeats": repeats}
     native = statistics.median(samples["native"])
     for variant, values in samples.items():
@@ -106,6 +109,8 @@ def measure(name: str, steps: int, repeats: int, cache: Path) -> dict:
         median = statistics.median(ordered)
         result[variant] = {"median_us": median, "p90_us": ordered[int(0.9 * (len(ordered) - 1))],
                            "overhead_over_native_us": median - native, "samples": len(values)}
+        if keep_samples:
+            result[variant]["samples_us"] = per_repeat[variant]
     return result
 
 

@@ -62,18 +62,44 @@ def time_run_system(steps: int) -> float:
     return result.wall_time_s / steps
 
 
+def timed_cases(steps: int) -> dict:
+    """name -> a callable returning the wall time (s) per macro step of one run of `steps`."""
+    return {
+        "bare": lambda: time_bare(steps),
+        "master_gauss_seidel": lambda: time_master("gauss-seidel", steps),
+        "master_jacobi": lambda: time_master("jacobi", steps),
+        "run_system_gauss_seidel": lambda: time_run_system(steps),
+    }
+
+
+def measure(steps: int = 20000, repeats: int = 7) -> dict:
+    """The cases interleaved repeat by repeat (bare, GS, Jacobi, run_system, bare, ...), after one
+    warm-up run of each: per case the `repeats` samples (microseconds per macro step, each the mean
+    over one run) and their median, min and max; the overhead and recording differences as main."""
+    cases = timed_cases(steps)
+    for case in cases.values():
+        case()  # warm-up (imports, caches)
+    samples: dict[str, list[float]] = {name: [] for name in cases}
+    for _ in range(repeats):
+        for name, case in cases.items():
+            samples[name].append(case() * 1e6)
+    results = {name: {"median_us": statistics.median(values), "min_us": min(values),
+                      "max_us": max(values), "samples_us": values}
+               for name, values in samples.items()}
+    results["overhead_gauss_seidel_us"] = (results["master_gauss_seidel"]["median_us"]
+                                           - results["bare"]["median_us"])
+    results["recording_us"] = (results["run_system_gauss_seidel"]["median_us"]
+                               - results["master_gauss_seidel"]["median_us"])
+    return {"steps": steps, "repeats": repeats, **results}
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=20000)
     parser.add_argument("--repeats", type=int, default=7)
     parser.add_argument("--json", metavar="FILE")
     args = parser.parse_args(argv)
-    cases = {
-        "bare": lambda: time_bare(args.steps),
-        "master_gauss_seidel": lambda: time_master("gauss-seidel", args.steps),
-        "master_jacobi": lambda: time_master("jacobi", args.steps),
-        "run_system_gauss_seidel": lambda: time_run_system(args.steps),
-    }
+    cases = timed_cases(args.steps)
     results = {}
     for name, case in cases.items():
         case()  # warm-up (imports, caches)

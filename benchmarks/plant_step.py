@@ -19,7 +19,9 @@ from components.plant import Plant
 from components.reference_gait import ComputedTorqueWalker
 
 
-def measure(duration: float = 8.0, parameters: dict | None = None, step: float = 0.03) -> dict:
+def measure(duration: float = 8.0, parameters: dict | None = None, step: float = 0.03,
+            keep_samples: bool = False) -> dict:
+    """keep_samples: also return every step's cost in walk order (`samples_ms`)."""
     plant = Plant("plant")
     plant.set_parameters(parameters or {})
     plant.initialize(0.0)
@@ -37,13 +39,17 @@ def measure(duration: float = 8.0, parameters: dict | None = None, step: float =
         if outputs["fallen"]:
             break
     costs_ms = sorted(1e3 * c for c in costs)
-    return {"parameters": parameters or {}, "macro_steps": len(costs),
-            "median_ms": statistics.median(costs_ms),
-            "p90_ms": costs_ms[int(0.9 * (len(costs_ms) - 1))], "max_ms": costs_ms[-1],
-            "touchdowns": outputs["step_count"], "fallen": outputs["fallen"]}
+    result = {"parameters": parameters or {}, "macro_steps": len(costs),
+              "median_ms": statistics.median(costs_ms),
+              "p90_ms": costs_ms[int(0.9 * (len(costs_ms) - 1))], "max_ms": costs_ms[-1],
+              "touchdowns": outputs["step_count"], "fallen": outputs["fallen"]}
+    if keep_samples:
+        result["samples_ms"] = [1e3 * c for c in costs]
+    return result
 
 
-def measure_backends(duration: float = 8.0, parameters: dict | None = None) -> dict:
+def measure_backends(duration: float = 8.0, parameters: dict | None = None,
+                     keep_samples: bool = False) -> dict:
     """`measure` for the hand and the Drake backend one after the other in this process (same
     walk, same parameters otherwise), with the ratio of their medians. A 2-step warm-up of each
     keeps the one-off set-up (CasADi functions, Drake parsing) out of the figures.
@@ -52,7 +58,7 @@ def measure_backends(duration: float = 8.0, parameters: dict | None = None) -> d
     for backend in ("hand", "drake"):
         chosen = {**(parameters or {}), "backend": backend}
         measure(0.06, chosen)
-        results[backend] = measure(duration, chosen)
+        results[backend] = measure(duration, chosen, keep_samples=keep_samples)
     results["drake_over_hand_median"] = results["drake"]["median_ms"] / results["hand"]["median_ms"]
     return results
 

@@ -7,7 +7,7 @@
     biped-cosim validate --json FILE                       model cross-validation (validation.report)
     biped-cosim fmus build --out DIR [--component NAME]... build FMI 2.0 FMUs (docs/fmus.md)
     biped-cosim analyze poincare --config C --walks N --json FILE   (not implemented yet)
-    biped-cosim bench --json FILE                          (not implemented yet)
+    biped-cosim bench --json FILE [--quick] [--only NAME...] the benchmark suite (docs/benchmarks.md)
 
 Exit status: 0 completed or stopped by a stop condition, 1 the run failed (an error inside a
 component; results.csv and summary.json are still written), 2 a usage or config error (every
@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import importlib.util
 import os
 import signal
 import sys
@@ -94,8 +95,17 @@ def build_parser() -> argparse.ArgumentParser:
     poincare.add_argument("--walks", type=int, required=True, metavar="N")
     poincare.add_argument("--json", required=True, metavar="FILE")
 
-    bench = commands.add_parser("bench", help="the benchmark suite")
-    bench.add_argument("--json", required=True, metavar="FILE")
+    bench = commands.add_parser(
+        "bench", help="the benchmark suite",
+        description="Run the speed benchmarks (model, plant, master, fmu, nmpc; docs/benchmarks.md) "
+                    "and write FILE after each: medians, p95, min/max and ratios of variants "
+                    "measured side by side. Progress on stderr.")
+    bench.add_argument("--json", required=True, metavar="FILE", help="report file to write")
+    bench.add_argument("--quick", action="store_true",
+                       help="fewer repeats and shorter runs (about a minute in all)")
+    bench.add_argument("--only", nargs="+", action="extend", metavar="NAME",
+                       help="run only these benchmarks (model, plant, master, fmu, nmpc); "
+                            "repeatable")
     return parser
 
 
@@ -206,6 +216,35 @@ def command_fmus(args) -> int:
     return EXIT_FAILED if failed or invalid else EXIT_OK
 
 
+def load_benchmark_suite():
+    """benchmarks.suite of this checkout (benchmarks/ is not an installed package)."""
+    directory = Path(__file__).resolve().parents[1] / "benchmarks"
+    if not (directory / "suite.py").is_file():
+        raise CliError(f"bench: the benchmark suite ({directory / 'suite.py'}) is only in a source "
+                       "checkout")
+    if "benchmarks" not in sys.modules and importlib.util.find_spec("benchmarks") is None:
+        spec = importlib.util.spec_from_file_location(
+            "benchmarks", directory / "__init__.py", submodule_search_locations=[str(directory)])
+        package = importlib.util.module_from_spec(spec)
+        sys.modules["benchmarks"] = package
+        spec.loader.exec_module(package)
+    return importlib.import_module("benchmarks.suite")
+
+
+def command_bench(args) -> int:
+    """`bench`: every benchmark's result is in the JSON, also when another fails (exit 1 then)."""
+    suite = load_benchmark_suite()
+    try:
+        suite.select(args.only)
+    except ValueError as error:
+        raise CliError(f"bench: {error}") from None
+    document = suite.run_suite(args.json, quick=args.quick, only=args.only)
+    failed = [name for name, entry in document["benchmarks"].items() if entry["status"] == "error"]
+    print(f"bench: wrote {args.json} ({len(document['benchmarks'])} benchmarks"
+          + (f"; failed: {', '.join(failed)})" if failed else ")"))
+    return EXIT_FAILED if failed else EXIT_OK
+
+
 def not_implemented(what: str):
     def command(args) -> int:
         raise CliError(f"{what}: not implemented yet")
@@ -219,7 +258,7 @@ COMMANDS = {
     "validate": command_validate,
     "fmus": command_fmus,
     "analyze": not_implemented("analyze poincare"),
-    "bench": not_implemented("bench"),
+    "bench": command_bench,
 }
 
 

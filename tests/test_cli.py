@@ -146,7 +146,6 @@ def test_validate_without_the_module_exits_2(tmp_path, capsys, monkeypatch):
 @pytest.mark.parametrize("argv, words", [
     (["analyze", "poincare", "--config", "c", "--walks", "3", "--json", "f"],
      "analyze poincare: not implemented yet"),
-    (["bench", "--json", "f"], "bench: not implemented yet"),
 ])
 def test_later_commands_say_they_are_not_implemented(capsys, argv, words):
     status, _, err = run_cli(capsys, *argv)
