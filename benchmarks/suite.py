@@ -42,12 +42,12 @@ FORMAT = 1
 #: per benchmark: the sizes of a --quick run and of a full run
 SIZES = {
     "model": {"quick": {"repeats": 3, "calls": 200}, "full": {"repeats": 5, "calls": 3000}},
-    "plant": {"quick": {"repeats": 2, "duration_s": 0.9}, "full": {"repeats": 3, "duration_s": 8.0}},
+    "plant": {"quick": {"repeats": 2, "duration_s": 0.9}, "full": {"repeats": 5, "duration_s": 8.0}},
     "master": {"quick": {"repeats": 3, "steps": 2000}, "full": {"repeats": 7, "steps": 20000}},
     "fmu": {"quick": {"repeats": 2, "steps": 100, "systems": ["relay_loop", "reference_walker"]},
             "full": {"repeats": 5, "steps": 1000,
                      "systems": ["relay_loop", "oscillator_pd", "reference_walker"]}},
-    "nmpc": {"quick": {"repeats": 1, "steps": 33}, "full": {"repeats": 3, "steps": 66}},
+    "nmpc": {"quick": {"repeats": 1, "steps": 33}, "full": {"repeats": 5, "steps": 66}},
 }
 
 NOISE_NOTE = ("Wall-clock figures on a shared machine: other jobs may run on the same cores. "
@@ -519,6 +519,11 @@ def bench_nmpc(size: dict, say: Callable[[str], None]) -> dict:
             "measures": f"Controller(solver={solver!r}) in closed loop with the plant",
             **solve_figures,
             "do_step_ms": summarize(do_step[solver], "ms", "one Controller.do_step (wall)"),
+            # the controller's own work around the solve (parameters, plan, fallback logic)
+            "outside_solve_ms": summarize(
+                [[d - s for d, s in zip(steps, solves)]
+                 for steps, solves in zip(do_step[solver], solve[solver])],
+                "ms", "one step's do_step wall time minus its solve_time_ms"),
             "runs": runs[solver],
             "errors": errors,
         }

@@ -102,7 +102,8 @@ def build_parser() -> argparse.ArgumentParser:
                     "measured side by side. Progress on stderr.")
     bench.add_argument("--json", required=True, metavar="FILE", help="report file to write")
     bench.add_argument("--quick", action="store_true",
-                       help="fewer repeats and shorter runs (about a minute in all)")
+                       help="fewer repeats and shorter runs (well under a minute in all; a "
+                            "full run takes a minute or two)")
     bench.add_argument("--only", nargs="+", action="extend", metavar="NAME",
                        help="run only these benchmarks (model, plant, master, fmu, nmpc); "
                             "repeatable")
