@@ -65,14 +65,12 @@ def summarize(per_repeat: list[list[float]], unit: str, sample: str, per_call: b
     """Median, min, max (and p95 when a sample is one call or one step) over all samples of all
     repeats, with each repeat's median so that the spread between repeats shows."""
     values = [v for repeat in per_repeat for v in repeat]
-    if not values:
-        return {"unit": unit, "sample": sample, "repeats": len(per_repeat), "n": 0,
-                "median": None, "min": None, "max": None}
     result = {"unit": unit, "sample": sample, "repeats": len(per_repeat), "n": len(values),
-              "median": float(statistics.median(values))}
+              "median": float(statistics.median(values)) if values else None}
     if per_call:
-        result["p95"] = float(np.percentile(values, 95))
-    result.update({"min": float(min(values)), "max": float(max(values)),
+        result["p95"] = float(np.percentile(values, 95)) if values else None
+    result.update({"min": float(min(values)) if values else None,
+                   "max": float(max(values)) if values else None,
                    "repeat_medians": [float(statistics.median(r)) if r else None
                                       for r in per_repeat]})
     return result
@@ -445,7 +443,11 @@ class _ClosedLoop:
                 self.do_step_ms.append((time.perf_counter() - begin) * 1e3)
 
         controller.do_step = timed_do_step  # this instance only; the master calls it as usual
-        self.master.initialize()
+        try:
+            self.master.initialize()
+        except BaseException:
+            self.master.terminate()
+            raise
         self.setup_s = time.perf_counter() - start
 
     def step(self) -> None:
@@ -493,6 +495,8 @@ def bench_nmpc(size: dict, say: Callable[[str], None]) -> dict:
                 loops[solver] = _ClosedLoop(system)
             except Exception as error:  # noqa: BLE001 - recorded; the other solvers go on
                 runs[solver].append({"error": f"{type(error).__name__}: {error}", "steps": 0})
+                solve[solver].append([])  # keeps repeat r at index r for the paired ratios
+                do_step[solver].append([])
         # lockstep: macro step k of every solver's loop before step k + 1, order alternated
         order = [solver for solver in SOLVERS if solver in loops]
         k = 0

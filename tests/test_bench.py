@@ -97,13 +97,14 @@ def test_fmu_benchmark_is_skipped_with_the_missing_tool_named(tmp_path, monkeypa
     assert entry["status"] == "skipped" and "NoSuchTool" in entry["reason"]
 
 
-def test_nmpc_benchmark_records_a_controller_error_and_goes_on(tmp_path, monkeypatch):
+@pytest.mark.parametrize("method", ["_initialize", "_do_step"])
+def test_nmpc_benchmark_records_a_controller_error_and_goes_on(tmp_path, monkeypatch, method):
     from components.controller.nmpc import Controller
 
-    def failing_step(self, current_time, step_size):
+    def failing(self, *args):
         raise RuntimeError("solver exploded")
 
-    monkeypatch.setattr(Controller, "_do_step", failing_step)
+    monkeypatch.setattr(Controller, method, failing)
     monkeypatch.setitem(suite.SIZES["nmpc"], "quick", {"repeats": 1, "steps": 2})
     document = suite.run_suite(tmp_path / "bench.json", quick=True, only=["nmpc"],
                                say=lambda line: None)
