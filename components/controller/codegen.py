@@ -14,6 +14,7 @@ import shutil
 import subprocess
 import tempfile
 import time
+import warnings
 from pathlib import Path
 
 import casadi as ca
@@ -34,7 +35,9 @@ def cache_directory() -> Path:
 def compiled(function: ca.Function) -> ca.Function:
     """`function` compiled to a shared library (cached), loaded as a CasADi external."""
     if shutil.which(COMPILER) is None:
-        raise RuntimeError(f"jit needs a C compiler ({COMPILER!r} not found); set jit = false")
+        warnings.warn(f"jit: no C compiler ({COMPILER!r}); {function.name()} stays interpreted",
+                      RuntimeWarning, stacklevel=2)
+        return function
     name = function.name()
     with tempfile.TemporaryDirectory() as work:
         source_name = f"{name}.c"
@@ -49,8 +52,13 @@ def compiled(function: ca.Function) -> ca.Function:
         if not library.exists():
             start = time.perf_counter()
             partial = directory / f".{name}_{key}.{os.getpid()}.so"
-            subprocess.run([COMPILER, *FLAGS, "-o", str(partial), str(Path(work, source_name)), "-lm"],
-                           check=True, capture_output=True)
+            try:
+                subprocess.run([COMPILER, *FLAGS, "-o", str(partial), str(Path(work, source_name)),
+                                "-lm"], check=True, capture_output=True)
+            except (OSError, subprocess.CalledProcessError) as error:
+                warnings.warn(f"jit: compiling {name} failed ({error}); it stays interpreted",
+                              RuntimeWarning, stacklevel=2)
+                return function
             partial.replace(library)  # atomic: concurrent processes never load half a file
             COMPILE_SECONDS[name] = time.perf_counter() - start
     return ca.external(name, str(library))

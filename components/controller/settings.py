@@ -158,7 +158,9 @@ class NmpcSettings:
     torque_projection: bool = parameter_field(
         True, "", "project the applied torque onto the OCP's own constraints at the measured state "
         "(linear in it; safety.py) when the SQP stopped short of them")
-    jit: bool = parameter_field(False, "", "compile the NLP's functions to C (gcc) and cache them")
+    jit: bool = parameter_field(True, "", "compile the NLP's derivative functions to C (gcc -O1) "
+                                "once and cache them on disk (codegen.py); without a compiler they "
+                                "stay interpreted")
     regularization: float = parameter_field(1e-6, "1", "Levenberg-Marquardt term added to the "
                                             "Gauss-Newton Hessian", 0.0)
     max_solve_ms: float = parameter_field(1000.0, "ms", "a solve slower than this counts as late: "
