@@ -51,7 +51,8 @@ from xml.dom import minidom
 from cosim.checking import System
 from cosim.clock import format_seconds, to_seconds
 from cosim.progress import ProgressBar
-from cosim.results import RESULTS_FILE, SUMMARY_FILE, CsvRecorder, build_summary, write_json
+from cosim.results import (RESULTS_FILE, SUMMARY_FILE, CsvRecorder, build_summary, run_keys,
+                           write_json)
 
 SYSTEM_STRUCTURE = "OspSystemStructure.xml"
 OSP_NAMESPACE = "http://opensimulationplatform.com/MSMI/OSPSystemStructure"
@@ -330,16 +331,9 @@ def execute(system: System, out: Path, progress: bool | None = False, observers=
         recorder.close()
         bar.close()
         wall = time.perf_counter() - wall_start
-        keys: dict[str, Any] = {
-            "status": status, "stop_reason": stop_reason,
-            "sim_time_s": to_seconds(view.tick), "wall_time_s": wall,
-            "steps_taken": view.steps_taken,
-            "start_time_s": to_seconds(system.start_ticks),
-            "stop_time_s": to_seconds(system.stop_ticks),
-            "macro_step_s": to_seconds(system.step_ticks),
-            "algorithm": "jacobi", "engine": "libcosim", "config_file": system.config.file,
-            "error": error,
-        }
+        keys = run_keys(system, status=status, stop_reason=stop_reason, tick=view.tick,
+                        steps_taken=view.steps_taken, wall_time_s=wall,
+                        algorithm="jacobi", engine="libcosim", error=error)
         if warnings:
             keys["warnings"] = warnings
         summary = build_summary(keys, summaries, system.order)

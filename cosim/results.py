@@ -122,6 +122,23 @@ def write_json(path: Path, data: Mapping[str, Any]) -> None:
     os.replace(temporary, path)
 
 
+def run_keys(system, *, status: str, stop_reason, tick: int, steps_taken: int, wall_time_s: float,
+             algorithm: str, engine: str, error) -> dict[str, Any]:
+    """The engine-independent keys of summary.json (times in s, from the system's integer ticks)."""
+    from cosim.clock import to_seconds
+
+    return {
+        "status": status, "stop_reason": stop_reason,
+        "sim_time_s": to_seconds(tick), "wall_time_s": wall_time_s,
+        "steps_taken": steps_taken,
+        "start_time_s": to_seconds(system.start_ticks),
+        "stop_time_s": to_seconds(system.stop_ticks),
+        "macro_step_s": to_seconds(system.step_ticks),
+        "algorithm": algorithm, "engine": engine, "config_file": system.config.file,
+        "error": error,
+    }
+
+
 def build_summary(master_keys: Mapping[str, Any], component_summaries: Mapping[str, Mapping],
                   order: Iterable[str]) -> dict:
     """summary.json's content: the master's keys, every component's keys merged at the top level

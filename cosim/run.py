@@ -25,7 +25,7 @@ from cosim.clock import format_seconds, to_seconds
 from cosim.config import Override, SystemConfig
 from cosim.master import ComponentFailure, Master
 from cosim.progress import ProgressBar
-from cosim.results import (RESULTS_FILE, RUN_FILE, SUMMARY_FILE, CsvRecorder, build_summary,
+from cosim.results import (RESULTS_FILE, RUN_FILE, SUMMARY_FILE, CsvRecorder, build_summary, run_keys,
                            write_json)
 
 ENGINES = ("native", "libcosim")
@@ -250,16 +250,9 @@ def _execute(system: System, out: Path, engine: str, progress: bool | None,
         recorder.close()
         bar.close()
         wall = time.perf_counter() - wall_start
-        keys: dict[str, Any] = {
-            "status": status, "stop_reason": stop_reason,
-            "sim_time_s": to_seconds(master.tick), "wall_time_s": wall,
-            "steps_taken": master.steps_taken,
-            "start_time_s": to_seconds(system.start_ticks),
-            "stop_time_s": to_seconds(system.stop_ticks),
-            "macro_step_s": to_seconds(system.step_ticks),
-            "algorithm": system.algorithm, "engine": engine, "config_file": system.config.file,
-            "error": error,
-        }
+        keys = run_keys(system, status=status, stop_reason=stop_reason, tick=master.tick,
+                        steps_taken=master.steps_taken, wall_time_s=wall,
+                        algorithm=system.algorithm, engine=engine, error=error)
         if interrupted_in:
             keys["interrupted_in"] = interrupted_in
         if system.warnings:
