@@ -257,7 +257,6 @@ class HandDerivedBackend:
         self._prepare(s, torso_torque)
         phase = s.phase
         rhs = self._rhs[phase]
-        terrain = self.terrain
 
         def assumption_guard(t, x):
             return min_margin(self._margins_at(s, t, x)[1])

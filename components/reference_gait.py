@@ -196,7 +196,7 @@ class ComputedTorqueWalker:
             return u
         # double support: unknowns theta_ddot (5), u (5), lambda (2); the front foot's share
         # of the load follows a ramp, clipped so that the rear centre of pressure stays inside
-        J, jdot_v, Jc, jcdot_v = k["J"], k["jdot_v"], k["Jc"], k["jcdot_v"]
+        J, jdot_v = k["J"], k["jdot_v"]
         f_total = m * np.array([a_task[0], gravity])
         ratio = f_total[0] / f_total[1]
 

@@ -11,7 +11,7 @@ from components.plant import DEFAULT_INITIAL_THETA, Plant, standing_posture
 from components.reference_gait import walk
 from components.robot import table2_limits_rad
 from components.terrain import ENDLESS_TREAD_DEPTH_M, random_stairs
-from plant_situations import MODEL, make_plant, set_torques
+from plant_situations import make_plant, set_torques
 
 OUTPUTS = (
     [f"theta[{i}]" for i in range(1, 6)] + [f"theta_dot[{i}]" for i in range(1, 6)]

@@ -3,8 +3,7 @@
 import numpy as np
 import pytest
 
-from components.plant import Plant
-from components.reference_gait import ComputedTorqueWalker, walk
+from components.reference_gait import walk
 from plant_situations import (MODEL, angular_momentum_about, dsp_torques, make_plant, recording,
                               set_torques, single_support_plant, theta_dot_of, theta_of)
 

@@ -7,7 +7,7 @@ import pytest
 
 from components.plant import standing_posture
 from components.plant_checks import impulse_violation
-from plant_situations import (MODEL, dsp_torques, make_plant, recording, set_torques,
+from plant_situations import (MODEL, dsp_torques, make_plant, set_torques,
                               single_support_plant)
 
 
