@@ -138,6 +138,35 @@ def relabel(theta: np.ndarray, theta_dot: np.ndarray) -> tuple[np.ndarray, np.nd
     return np.asarray(theta)[::-1].copy(), np.asarray(theta_dot)[::-1].copy()
 
 
+class _NumericFunction:
+    """A CasADi Function evaluated through its FunctionBuffer on numpy memory (dense outputs).
+
+    About ten times cheaper per call than the DM call path; the arithmetic is the same kernel.
+    `p` (the robot's parameter vector, the last input) is set once.
+    """
+
+    def __init__(self, function: ca.Function, p: np.ndarray):
+        inputs = [ca.SX.sym(function.name_in(i), function.sparsity_in(i))
+                  for i in range(function.n_in())]
+        dense = ca.Function(function.name(), inputs, [ca.densify(out) for out in function(*inputs)]
+                            if function.n_out() > 1 else [ca.densify(function(*inputs))])
+        self._buffer, self._evaluate = dense.buffer()
+        self._args = [np.zeros(dense.nnz_in(i)) for i in range(dense.n_in())]
+        self._results = [np.zeros(dense.nnz_out(i)) for i in range(dense.n_out())]
+        self._shapes = [dense.size_out(i) for i in range(dense.n_out())]
+        for i, array in enumerate(self._args):
+            self._buffer.set_arg(i, memoryview(array))
+        for i, array in enumerate(self._results):
+            self._buffer.set_res(i, memoryview(array))
+        self._args[-1][:] = p
+
+    def __call__(self, *args) -> list[np.ndarray]:
+        for memory, value in zip(self._args, args):
+            memory[:] = np.ravel(value, order="F")
+        self._evaluate()
+        return [r.reshape(shape, order="F").copy() for r, shape in zip(self._results, self._shapes)]
+
+
 class BipedModel:
     """Numeric interface to the hand-derived model for one set of robot parameters.
 
@@ -151,42 +180,47 @@ class BipedModel:
         self.symbolic = SymbolicBiped.shared()
         self.actuation_matrix = ACTUATION_MATRIX.copy()
         self.foot_length = self.parameters.foot_length_m
+        fast = {name: _NumericFunction(getattr(self.symbolic, name), self.p) for name in (
+            "mass_matrix", "coriolis_matrix", "gravity_vector", "points", "swing_ankle_jacobian",
+            "swing_ankle_jdot_v", "com_jacobian", "energies", "dynamics_terms",
+            "inverse_dynamics", "stance_ground_force")}
+        self._fast = fast
 
     # -- matrices of (1) ---------------------------------------------------------------
     def mass_matrix(self, theta) -> np.ndarray:
-        return self.symbolic.mass_matrix(theta, self.p).full()
+        return self._fast["mass_matrix"](theta)[0]
 
     def coriolis_matrix(self, theta, theta_dot) -> np.ndarray:
-        return self.symbolic.coriolis_matrix(theta, theta_dot, self.p).full()
+        return self._fast["coriolis_matrix"](theta, theta_dot)[0]
 
     def gravity_vector(self, theta) -> np.ndarray:
-        return self.symbolic.gravity_vector(theta, self.p).full().ravel()
+        return self._fast["gravity_vector"](theta)[0].ravel()
 
     # -- kinematics --------------------------------------------------------------------
     def points(self, theta) -> dict[str, np.ndarray]:
         """Named points (x, z) relative to the stance ankle; see POINT_NAMES."""
-        table = self.symbolic.points(theta, self.p).full()
+        table = self._fast["points"](theta)[0]
         return {name: table[:, i] for i, name in enumerate(POINT_NAMES)}
 
     def swing_ankle_jacobian(self, theta) -> np.ndarray:
-        return self.symbolic.swing_ankle_jacobian(theta, self.p).full()
+        return self._fast["swing_ankle_jacobian"](theta)[0]
 
     def swing_ankle_jdot_v(self, theta, theta_dot) -> np.ndarray:
-        return self.symbolic.swing_ankle_jdot_v(theta, theta_dot, self.p).full().ravel()
+        return self._fast["swing_ankle_jdot_v"](theta, theta_dot)[0].ravel()
 
     def com_velocity(self, theta, theta_dot) -> np.ndarray:
-        return self.symbolic.com_jacobian(theta, self.p).full() @ np.asarray(theta_dot, float)
+        return self._fast["com_jacobian"](theta)[0] @ np.asarray(theta_dot, float)
 
     def kinetic_energy(self, theta, theta_dot) -> float:
-        return float(self.symbolic.energies(theta, theta_dot, self.p)[0])
+        return float(self._fast["energies"](theta, theta_dot)[0][0, 0])
 
     def potential_energy(self, theta) -> float:
         """Relative to the stance ankle's height (J)."""
-        return float(self.symbolic.energies(theta, np.zeros(5), self.p)[1])
+        return float(self._fast["energies"](theta, np.zeros(5))[1][0, 0])
 
     # -- dynamics ----------------------------------------------------------------------
     def _terms(self, theta, theta_dot):
-        return [np.array(m.full()) for m in self.symbolic.dynamics_terms(theta, theta_dot, self.p)]
+        return self._fast["dynamics_terms"](theta, theta_dot)
 
     def ssp_acceleration(self, theta, theta_dot, u) -> np.ndarray:
         """theta_ddot of single support (1) under joint torques u."""
@@ -215,8 +249,7 @@ class BipedModel:
 
     def stance_ground_force(self, theta, theta_dot, theta_ddot, front_force=(0.0, 0.0)) -> np.ndarray:
         """Ground force (Fx, Fz) on the stance foot: m (a_COM - g) minus the front foot's share."""
-        return self.symbolic.stance_ground_force(theta, theta_dot, theta_ddot, front_force,
-                                                 self.p).full().ravel()
+        return self._fast["stance_ground_force"](theta, theta_dot, theta_ddot, front_force)[0].ravel()
 
     def stance_cop_offset(self, u1: float, normal_force: float) -> float:
         """x_cop - x_ankle of the stance foot (m): moment balance of the massless foot."""
@@ -224,8 +257,7 @@ class BipedModel:
 
     def inverse_dynamics(self, theta, theta_dot, theta_ddot, front_force=(0.0, 0.0)) -> np.ndarray:
         """Joint torques u giving theta_ddot (single support, or double support with front_force)."""
-        return self.symbolic.inverse_dynamics(theta, theta_dot, theta_ddot, front_force,
-                                              self.p).full().ravel()
+        return self._fast["inverse_dynamics"](theta, theta_dot, theta_ddot, front_force)[0].ravel()
 
     @cached_property
     def total_mass(self) -> float:
