@@ -178,6 +178,7 @@ class Component:
         self.parameters = self.Parameters()
         self.initialized = False
         self.terminated = False
+        self.inputs_given = False  # set_inputs() was called (before initialize: FMI's set-up)
         self.inputs: dict[str, Any] = {p.name: p.start for p in self.input_ports()}
         self.outputs: dict[str, Any] = {p.name: p.start for p in self.output_ports()}
 
@@ -270,6 +271,7 @@ class Component:
         for key, value in values.items():
             port = self._port(key, "input")
             self.inputs[key] = check_value(self.name, port, value)
+        self.inputs_given = True
 
     def set_input(self, name: str, value: Any) -> None:
         self.set_inputs({name: value})

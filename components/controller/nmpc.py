@@ -373,6 +373,10 @@ class Controller(Component):
             self.nmpc = Nmpc(self.parameters)
         except NotImplementedError as error:
             raise ComponentError(f"{self.name}: {error}") from error
+        if self.inputs_given:
+            # FMI semantics: the outputs after initialisation follow from the inputs given, so the
+            # plant's first step gets this state's torques rather than the zero start values
+            self._do_step(start_time, 0.0)
 
     def _do_step(self, current_time: float, step_size: float) -> None:
         theta = [self.inputs[f"theta[{i}]"] for i in range(1, 6)]
