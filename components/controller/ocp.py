@@ -50,6 +50,7 @@ TERRAIN_NAMES = (
     "w_td",  # the touchdown term: linear in the swing heel's height above the destination
     "lift_flag",  # 1: the swing foot rests on its tread now (it may not be pressed into it)
     "td_enable",  # 1: the touchdown-compatibility rows are on (smoothly, as the heel nears its tread)
+    "beta_min",  # beta_min of (12) for this step (descending_beta_min while aiming at a lower tread)
 )
 
 
@@ -206,7 +207,8 @@ class SwingGeometry:
         x_e, y_e = swing_ankle[0], swing_ankle[1]
         xdot, ydot = swing_velocity[0], swing_velocity[1]
         s12, s_lift, s_land, switch, cap = self.envelope_height(y_e, x_e, terrain)
-        horizontal_low = xdot - st.beta_min * com_vx * s12
+        beta_min = terrain.get("beta_min", st.beta_min)
+        horizontal_low = xdot - beta_min * com_vx * s12
         horizontal_high = st.beta_max * com_vx * s12 - xdot
         # sin(pi |dx|) * sign as sin(pi dx): behind (dx < 0) the bound is +delta |sin|, ahead -delta |sin|
         bound = -st.delta * ca.sin(np.pi * x_e) * s_land

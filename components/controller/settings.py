@@ -71,6 +71,10 @@ class NmpcSettings:
                                    0.0)
     beta_min: float = parameter_field(4.0, "1", "beta_min of the horizontal swing envelope (12); "
                                       "Table 2: 4", 0.0)
+    descending_beta_min: float = parameter_field(
+        4.0, "1", "beta_min of (12) while the swing foot aims at a lower tread (descending, the "
+        "foot must come down 0.2 m over a tread while (12) drives it forward at >= beta_min v_COM: "
+        "docs/nmpc.md); 4 is Table 2", 0.0)
     beta_max: float = parameter_field(15.0, "1", "beta_max of (12); Table 2: 15", 0.0)
     swing_apex_m: float = parameter_field(
         0.06, "m", "H_m of (12)-(13) is this much above the higher of the two treads the swing "
@@ -120,6 +124,10 @@ class NmpcSettings:
         "paper's cost (docs/nmpc.md: without it the robot does not walk)", 0.0)
     com_velocity_reference_mps: float = parameter_field(0.35, "m/s", "v_ref of the COM velocity "
                                                         "term", 0.0, 2.0)
+    descending_velocity_factor: float = parameter_field(
+        0.7, "1", "v_ref is multiplied by this while a lower tread is ahead or aimed at "
+        "(descending, the COM must not pass the stance toe before the foot is down; 1: the same "
+        "v_ref everywhere)", 0.0, 2.0)
     foothold_weight: float = parameter_field(
         1.0e4, "1/m^2", "weight of the swing heel's distance to its foothold target at the last node "
         "(target: the COM's capture point + foothold_offset_m, on the sensed destination tread); "

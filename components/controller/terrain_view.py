@@ -151,6 +151,9 @@ class TerrainView:
             high = st.hip_height_max_m + max(0.0, dest[0])
         else:  # single support: only a safety floor above the plant's fall height
             low, high = st.single_support_hip_floor_m, 10.0
+        # widened towards a lower tread the band must not reach the plant's fall height (0.6 m):
+        # it stays above the single-support safety floor
+        low = max(low, st.single_support_hip_floor_m)
         # a funnel: if the hip is outside the band now, the band starts where it is
         low = min(low, hip_height - 0.005)
         high = max(high, hip_height + 0.005)
@@ -160,6 +163,9 @@ class TerrainView:
             "corner1_x": here_start, "corner1_z": corner1_z,
             "corner2_x": x_ahead, "corner2_z": corner2_z,
             "hip_low": low, "hip_high": high,
+            # (12)'s lower bound on the foot's forward speed: while aiming at a lower tread it may
+            # be relaxed, so the foot can come down over the tread instead of overshooting it
+            "beta_min": st.descending_beta_min if dest[0] < -1e-3 else st.beta_min,
         }
         for i, (z, lo, hi) in enumerate(obstacles, start=1):
             values.update({f"obs{i}_z": z, f"obs{i}_lo": lo, f"obs{i}_hi": hi})
