@@ -166,3 +166,39 @@ def test_converged_solvers_agree_and_rti_stays_close(ssp):
     u_rti = np.asarray(ssp.evaluate(rti.w, P1)[0])[:, 0]
     assert rti.usable
     assert np.max(np.abs(u_rti - u_conv)) < 10.0  # N m
+
+
+def test_descending_terrain_parameters():
+    """Aiming at a tread 0.2 m lower: the hip band stays above the single-support floor (never at
+    the plant's 0.6 m fall height), and beta_min of (12) is descending_beta_min; on the level the
+    Table-2 beta_min."""
+    settings = NmpcSettings(descending_beta_min=1.0)
+    view = TerrainView(settings)
+    reading = StairReading(0.0, 0.6, 0.6, 0.3, 0.4, 0.3, 0.35)
+    view.update(reading)
+    down = view.parameters(reading, 0.6, 1.0, None, "ahead")
+    assert down["dest_z"] == pytest.approx(-0.2)
+    assert down["hip_low"] >= settings.single_support_hip_floor_m - 1e-12
+    assert down["beta_min"] == 1.0
+    level = view.parameters(reading, 0.6, 1.0, None, "here")
+    assert level["beta_min"] == settings.beta_min == 4.0
+    # (12)'s lower bound follows the terrain's beta_min
+    geometry = SwingGeometry(settings, 0.2)
+    terrain = {"y_start": 0.0, "dest_z": 0.0, "h_apex": 0.06, "dest_lo": 0.0}
+    row = lambda beta: float(geometry.velocity_envelopes(
+        ca.DM((-0.2, 0.06)), ca.DM((0.5, 0.9)), 0.3, {**terrain, "beta_min": beta})[0])
+    assert row(4.0) < 0.0 < row(1.0)
+
+
+def test_descending_velocity_reference():
+    """v_ref is scaled by descending_velocity_factor while a lower tread is ahead, not on the level."""
+    from components.controller.nmpc import Nmpc
+    nmpc = Nmpc(NmpcSettings(jit=False))
+    level = StairReading(0.0, 0.0, 0.0, 50.0, 0.0, 50.0, 1000.0)
+    down = StairReading(0.0, 0.2, 0.2, 0.3, 0.1, 0.3, 0.4)
+    v_ref = LAYOUT.slices["v_ref"]
+    for reading, factor in ((level, 1.0), (down, nmpc.settings.descending_velocity_factor)):
+        nmpc.reset()
+        P = nmpc.parameters(MID_STANCE, MID_STANCE_RATE, SINGLE_SUPPORT, reading)
+        assert P[v_ref][0] == pytest.approx(factor * nmpc.settings.com_velocity_reference_mps)
+    assert nmpc.settings.descending_velocity_factor < 1.0
