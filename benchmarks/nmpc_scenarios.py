@@ -42,6 +42,9 @@ SCENARIOS = {
     "paper_written": ({"stairs": _stairs(*RISE_RUN_PAPER, 3, 3)}, 20.0, 3, 3),
     "paper_swapped": ({"stairs": _stairs(*RISE_RUN_SWAPPED, 3, 3)}, 20.0, 3, 3),
     "everyday": ({"stairs": _stairs(0.17, 0.30, 6, 6)}, 30.0, 6, 6),
+    # smaller stairs up and down (rise x run 0.4 m, 2 up, a 1 m landing, 2 down)
+    "updown10": ({"stairs": _stairs(0.1, 0.4, 2, 2)}, 20.0, 2, 2),
+    "updown15": ({"stairs": _stairs(0.15, 0.4, 2, 2)}, 20.0, 2, 2),
 }
 
 
