@@ -201,4 +201,9 @@ def test_descending_velocity_reference():
         nmpc.reset()
         P = nmpc.parameters(MID_STANCE, MID_STANCE_RATE, SINGLE_SUPPORT, reading)
         assert P[v_ref][0] == pytest.approx(factor * nmpc.settings.com_velocity_reference_mps)
+    # the swing foot leaving a higher tread (the step off the last tread) is a descending step too
+    nmpc.reset()
+    P = nmpc.parameters(MID_STANCE, MID_STANCE_RATE, SINGLE_SUPPORT, level, swing_start_z=0.1)
+    assert P[v_ref][0] == pytest.approx(nmpc.settings.descending_velocity_factor
+                                        * nmpc.settings.com_velocity_reference_mps)
     assert nmpc.settings.descending_velocity_factor < 1.0

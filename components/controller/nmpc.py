@@ -118,8 +118,11 @@ class Nmpc:
                        w_td=st.touchdown_weight, lift_flag=0.0, td_enable=1.0)
         if phase == SINGLE_SUPPORT:
             terrain["lift_flag"] = self._lift_flag(theta, theta_dot, reading)
-        if terrain["dest_z"] < -1e-3 or reading.ahead_z < reading.stance_z - 1e-3:
-            # a lower tread ahead or aimed at: slower (docs/nmpc.md, descending)
+        from_above = (phase == SINGLE_SUPPORT and swing_start_z is not None
+                      and swing_start_z > reading.stance_z + 1e-3)
+        if terrain["dest_z"] < -1e-3 or reading.ahead_z < reading.stance_z - 1e-3 or from_above:
+            # a lower tread ahead or aimed at, or the swing foot leaving a higher tread: slower
+            # (docs/nmpc.md, descending)
             terrain["v_ref"] *= st.descending_velocity_factor
         low = np.deg2rad(np.array(st.theta_min_deg, dtype=float))
         high = np.deg2rad(np.array(st.theta_max_deg, dtype=float))

@@ -125,9 +125,9 @@ class NmpcSettings:
     com_velocity_reference_mps: float = parameter_field(0.35, "m/s", "v_ref of the COM velocity "
                                                         "term", 0.0, 2.0)
     descending_velocity_factor: float = parameter_field(
-        0.7, "1", "v_ref is multiplied by this while a lower tread is ahead or aimed at "
-        "(descending, the COM must not pass the stance toe before the foot is down; 1: the same "
-        "v_ref everywhere)", 0.0, 2.0)
+        0.7, "1", "v_ref is multiplied by this while a lower tread is ahead or aimed at, or the "
+        "swing foot leaves a higher tread (descending, the COM must not pass the stance toe before "
+        "the foot is down; 1: the same v_ref everywhere)", 0.0, 2.0)
     foothold_weight: float = parameter_field(
         1.0e4, "1/m^2", "weight of the swing heel's distance to its foothold target at the last node "
         "(target: the COM's capture point + foothold_offset_m, on the sensed destination tread); "
