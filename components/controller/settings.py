@@ -128,6 +128,10 @@ class NmpcSettings:
         0.7, "1", "v_ref is multiplied by this while a lower tread is ahead or aimed at, or the "
         "swing foot leaves a higher tread (descending, the COM must not pass the stance toe before "
         "the foot is down; 1: the same v_ref everywhere)", 0.0, 2.0)
+    descending_skip_short_step: bool = parameter_field(
+        False, "", "when the tread ahead is lower and the foothold target is beyond the stance "
+        "tread's landing window, aim at the lower tread instead of a short step to the window's "
+        "end (false: the nearest window, as on the level)")
     foothold_weight: float = parameter_field(
         1.0e4, "1/m^2", "weight of the swing heel's distance to its foothold target at the last node "
         "(target: the COM's capture point + foothold_offset_m, on the sensed destination tread); "

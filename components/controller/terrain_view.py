@@ -94,8 +94,12 @@ class TerrainView:
     def choose_destination(self, reading: StairReading, target_x: float) -> str:
         """The tread whose landing window contains the foothold target (relative x), else the one
         whose window comes nearest to it ("here" or "ahead")."""
+        windows = self.landing_windows(reading)
+        if (self.settings.descending_skip_short_step and reading.ahead_z < reading.stance_z - 1e-3
+                and target_x > windows["here"][1] and windows["ahead"][1] >= windows["ahead"][0]):
+            return "ahead"  # no short step onto the stance tread's nose: step down
         distances = {}
-        for name, (low, high) in self.landing_windows(reading).items():
+        for name, (low, high) in windows.items():
             if high < low:  # no room for a foot
                 distances[name] = np.inf
             else:
