@@ -1,6 +1,9 @@
 """The controller's outputs after initialisation follow from the inputs it was given (FMI
 semantics), so the plant's first 30 ms step is not driven by zero start torques."""
 
+import pytest
+
+from components.component import ComponentStepError
 from components.controller.nmpc import Controller
 from components.plant import Plant
 
@@ -29,3 +32,10 @@ def test_initialize_without_inputs_keeps_the_start_values():
     outputs = controller.get_outputs()
     assert outputs["solve_time_ms"] == 0.0
     assert all(outputs[f"u[{i}]"] == 0.0 for i in range(1, 6))
+
+
+def test_a_singular_measured_state_is_a_clear_step_error():
+    controller = Controller("controller")
+    controller.initialize(0.0)  # all inputs at their start values: straight, coincident legs
+    with pytest.raises(ComponentStepError, match="kinematic singularity"):
+        controller.do_step(0.0, 0.03)

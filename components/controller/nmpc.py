@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from components.biped_model import BipedModel, relabel
-from components.component import Component, ComponentError, Port, vector_ports
+from components.component import Component, ComponentError, ComponentStepError, Port, vector_ports
 from components.controller.lift_off import DoubleSupportState, lift_off_requested
 from components.controller.ocp import (DOUBLE_SUPPORT, LAYOUT, SINGLE_SUPPORT, PhaseOcp,
                                        touchdown_maps)
@@ -388,7 +388,13 @@ class Controller(Component):
         theta = [self.inputs[f"theta[{i}]"] for i in range(1, 6)]
         theta_dot = [self.inputs[f"theta_dot[{i}]"] for i in range(1, 6)]
         reading = StairReading.from_inputs(self.inputs)
-        out = self.nmpc.step(theta, theta_dot, int(self.inputs["phase"]), reading)
+        try:
+            out = self.nmpc.step(theta, theta_dot, int(self.inputs["phase"]), reading)
+        except np.linalg.LinAlgError as error:
+            raise ComponentStepError(
+                f"{self.name}: the model cannot be evaluated at the measured state theta = "
+                f"{np.round(theta, 4).tolist()} rad, phase {self.inputs['phase']} "
+                f"(a kinematic singularity, e.g. straight legs: {error})") from error
         for i in range(5):
             self.outputs[f"u[{i + 1}]"] = float(out.u[i])
         self.outputs["lift_off_request"] = bool(out.lift_off_request)

@@ -22,6 +22,7 @@ import numpy as np
 
 from components.biped_model import BipedModel
 from components.controller.settings import NmpcSettings
+from components.controller.solver import quiet_native_stdout
 
 
 class TorqueProjection:
@@ -35,10 +36,11 @@ class TorqueProjection:
 
     def _solver(self, rows: int) -> ca.Function:
         if rows not in self._qp:
-            self._qp[rows] = ca.conic("torque_projection", "qpoases",
-                                      {"h": ca.Sparsity.dense(5, 5),
-                                       "a": ca.Sparsity.dense(rows, 5)},
-                                      {"printLevel": "none", "error_on_fail": False})
+            with quiet_native_stdout():
+                self._qp[rows] = ca.conic("torque_projection", "qpoases",
+                                          {"h": ca.Sparsity.dense(5, 5),
+                                           "a": ca.Sparsity.dense(rows, 5)},
+                                          {"printLevel": "none", "error_on_fail": False})
         return self._qp[rows]
 
     def rows(self, theta, theta_dot, phase: int, lift_flag: bool,

@@ -15,6 +15,9 @@ once.
 
 from __future__ import annotations
 
+import contextlib
+import os
+import sys
 import time
 from dataclasses import dataclass
 
@@ -33,6 +36,27 @@ STATUS_NAMES = {STATUS_OK: "ok", STATUS_NOT_CONVERGED: "not converged", STATUS_F
                 STATUS_LATE: "late"}
 
 #: qpOASES: quiet; ramping and far bounds off (halves the active-set iterations of a cold QP here)
+@contextlib.contextmanager
+def quiet_native_stdout():
+    """Silence the C library's stdout (file descriptor 1) while a solver is built: qpOASES prints
+    its licence banner at construction whatever `printLevel` says. Python's own stdout is flushed
+    first and restored after."""
+    sys.stdout.flush()
+    try:
+        saved = os.dup(1)
+    except OSError:  # no file descriptor 1 (e.g. an embedding host): nothing to silence
+        yield
+        return
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, 1)
+        yield
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
+        os.close(devnull)
+
+
 _QUIET_QPOASES = {"printLevel": "none", "error_on_fail": False, "enableRamping": False,
                   "enableFarBounds": False}
 
@@ -81,7 +105,8 @@ class RealTimeIteration(_Base):
         self.qp = self._new_qp()
 
     def _new_qp(self) -> ca.Function:
-        return ca.conic("rti_qp", "qpoases", self._qp_structure, dict(_QUIET_QPOASES, nWSR=500))
+        with quiet_native_stdout():
+            return ca.conic("rti_qp", "qpoases", self._qp_structure, dict(_QUIET_QPOASES, nWSR=500))
 
     def solve(self, P, w_guess, lam_guess=None) -> SolveResult:
         start = time.perf_counter()
@@ -140,7 +165,8 @@ class SqpMethod(_Base):
         self.solver = self._new_solver()
 
     def _new_solver(self) -> ca.Function:
-        return ca.nlpsol(f"sqp_{self.ocp.phase}", "sqpmethod", self._nlp_function, self._options)
+        with quiet_native_stdout():
+            return ca.nlpsol(f"sqp_{self.ocp.phase}", "sqpmethod", self._nlp_function, self._options)
 
     def solve(self, P, w_guess, lam_guess=None) -> SolveResult:
         start = time.perf_counter()
