@@ -51,8 +51,7 @@ from xml.dom import minidom
 from cosim.checking import System
 from cosim.clock import format_seconds, to_seconds
 from cosim.progress import ProgressBar
-from cosim.results import (RESULTS_FILE, SUMMARY_FILE, CsvRecorder, build_summary, run_keys,
-                           write_json)
+from cosim.results import RESULTS_FILE, CsvRecorder, run_keys, write_summary
 
 SYSTEM_STRUCTURE = "OspSystemStructure.xml"
 OSP_NAMESPACE = "http://opensimulationplatform.com/MSMI/OSPSystemStructure"
@@ -336,14 +335,10 @@ def execute(system: System, out: Path, progress: bool | None = False, observers=
                         algorithm="jacobi", engine="libcosim", error=error)
         if warnings:
             keys["warnings"] = warnings
-        summary = build_summary(keys, summaries, system.order)
-        summary["libcosim"] = {**_versions(), "system_structure": str(structure),
-                               "fmus": {name: str(path) for name, path in fmus.items()}}
-        if summary_errors:
-            summary["summary_errors"] = summary_errors
-        if terminate_errors:
-            summary["terminate_errors"] = terminate_errors
-        write_json(out / SUMMARY_FILE, summary)
+        keys["libcosim"] = {**_versions(), "system_structure": str(structure),
+                            "fmus": {name: str(path) for name, path in fmus.items()}}
+        summary = write_summary(out, keys, summaries, system.order, summary_errors,
+                                terminate_errors)
     return RunResult(status=status, stop_reason=stop_reason, out_dir=out,
                      sim_time_s=summary["sim_time_s"], wall_time_s=wall,
                      steps_taken=view.steps_taken, summary=summary, error=error)

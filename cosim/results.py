@@ -122,6 +122,18 @@ def write_json(path: Path, data: Mapping[str, Any]) -> None:
     os.replace(temporary, path)
 
 
+def write_summary(out_dir: Path, keys: Mapping[str, Any], summaries, order, summary_errors,
+                  terminate_errors) -> dict:
+    """Build summary.json from the run's keys and the components' summaries, write it, return it."""
+    summary = build_summary(keys, summaries, order)
+    if summary_errors:
+        summary["summary_errors"] = summary_errors
+    if terminate_errors:
+        summary["terminate_errors"] = terminate_errors
+    write_json(Path(out_dir) / SUMMARY_FILE, summary)
+    return summary
+
+
 def run_keys(system, *, status: str, stop_reason, tick: int, steps_taken: int, wall_time_s: float,
              algorithm: str, engine: str, error) -> dict[str, Any]:
     """The engine-independent keys of summary.json (times in s, from the system's integer ticks)."""

@@ -25,8 +25,8 @@ from cosim.clock import format_seconds, to_seconds
 from cosim.config import Override, SystemConfig
 from cosim.master import ComponentFailure, Master
 from cosim.progress import ProgressBar
-from cosim.results import (RESULTS_FILE, RUN_FILE, SUMMARY_FILE, CsvRecorder, build_summary, run_keys,
-                           write_json)
+from cosim.results import (RESULTS_FILE, RUN_FILE, SUMMARY_FILE, CsvRecorder, run_keys, write_json,
+                           write_summary)
 
 ENGINES = ("native", "libcosim")
 
@@ -257,12 +257,8 @@ def _execute(system: System, out: Path, engine: str, progress: bool | None,
             keys["interrupted_in"] = interrupted_in
         if system.warnings:
             keys["warnings"] = [str(w) for w in system.warnings]
-        summary = build_summary(keys, summaries, system.order)
-        if summary_errors:
-            summary["summary_errors"] = summary_errors
-        if terminate_errors:
-            summary["terminate_errors"] = terminate_errors
-        write_json(out / SUMMARY_FILE, summary)
+        summary = write_summary(out, keys, summaries, system.order, summary_errors,
+                                terminate_errors)
     return RunResult(status=status, stop_reason=stop_reason, out_dir=out,
                      sim_time_s=summary["sim_time_s"], wall_time_s=wall,
                      steps_taken=master.steps_taken, summary=summary, error=error)

@@ -36,6 +36,14 @@ STATUS_NAMES = {STATUS_OK: "ok", STATUS_NOT_CONVERGED: "not converged", STATUS_F
                 STATUS_LATE: "late"}
 
 #: qpOASES: quiet; ramping and far bounds off (halves the active-set iterations of a cold QP here)
+def nlp_arguments(ocp: PhaseOcp, P, w_guess, lam_guess=None) -> dict:
+    """The keyword arguments of a CasADi nlpsol call for `ocp` at parameters P from a guess."""
+    arguments = dict(x0=w_guess, p=P, lbg=ocp.lbg, ubg=ocp.ubg, lbx=ocp.lbw, ubx=ocp.ubw)
+    if lam_guess is not None:
+        arguments["lam_g0"] = lam_guess
+    return arguments
+
+
 @contextlib.contextmanager
 def quiet_native_stdout():
     """Silence the C library's stdout (file descriptor 1) while a solver is built: qpOASES prints
@@ -170,11 +178,7 @@ class SqpMethod(_Base):
 
     def solve(self, P, w_guess, lam_guess=None) -> SolveResult:
         start = time.perf_counter()
-        kwargs = dict(x0=w_guess, p=P, lbg=self.ocp.lbg, ubg=self.ocp.ubg, lbx=self.ocp.lbw,
-                      ubx=self.ocp.ubw)
-        if lam_guess is not None:
-            kwargs["lam_g0"] = lam_guess
-        result = self.solver(**kwargs)
+        result = self.solver(**nlp_arguments(self.ocp, P, w_guess, lam_guess))
         stats = self.solver.stats()
         return_status = stats.get("return_status", "")
         if stats.get("success", False):
@@ -216,11 +220,7 @@ class Ipopt(_Base):
 
     def solve(self, P, w_guess, lam_guess=None) -> SolveResult:
         start = time.perf_counter()
-        kwargs = dict(x0=w_guess, p=P, lbg=self.ocp.lbg, ubg=self.ocp.ubg, lbx=self.ocp.lbw,
-                      ubx=self.ocp.ubw)
-        if lam_guess is not None:
-            kwargs["lam_g0"] = lam_guess
-        result = self.solver(**kwargs)
+        result = self.solver(**nlp_arguments(self.ocp, P, w_guess, lam_guess))
         stats = self.solver.stats()
         elapsed = 1e3 * (time.perf_counter() - start)
         return_status = stats.get("return_status", "")
