@@ -55,8 +55,8 @@ def random_scenario(seed: int):
 
 def run_one(args) -> dict:
     name, plant_params, duration, ups, downs, controller_params = args
-    import numpy as np
 
+    from components.controller.loop import closed_loop_step
     from components.controller.nmpc import Controller
     from components.plant import Plant
 
@@ -66,20 +66,12 @@ def run_one(args) -> dict:
     controller = Controller("controller")
     controller.set_parameters(controller_params)
     controller.initialize(0.0)
-    names = [p.name for p in Controller.input_ports()]
     start = time.perf_counter()
     torso = 0.0
     steps = int(round(duration / 0.03))
     k = 0
     for k in range(steps):
-        out = plant.get_outputs()
-        controller.set_inputs({n: out[n] for n in names})
-        controller.do_step(k * 0.03, 0.03)
-        command = controller.get_outputs()
-        plant.set_inputs({**{f"u[{i}]": command[f"u[{i}]"] for i in range(1, 6)},
-                          "lift_off_request": command["lift_off_request"]})
-        plant.do_step(k * 0.03, 0.03)
-        out = plant.get_outputs()
+        _, out = closed_loop_step(plant, controller, k * 0.03)
         torso = max(torso, abs(math.degrees(out["theta[3]"])))
         if out["fallen"]:
             break

@@ -7,12 +7,12 @@ import numpy as np
 import pytest
 
 from components.component import ComponentError
+from components.controller.loop import CONTROLLER_INPUTS as INPUTS, closed_loop_step
 from components.controller.nmpc import Controller
 from components.controller.solver import STATUS_OK
 from components.plant import Plant
 from components.plant_checks import assumption_margins
 
-INPUTS = [p.name for p in Controller.input_ports()]
 
 
 def make_loop(plant_parameters=None, controller_parameters=None):
@@ -26,14 +26,7 @@ def make_loop(plant_parameters=None, controller_parameters=None):
 
 
 def step(plant, controller, k):
-    out = plant.get_outputs()
-    controller.set_inputs({name: out[name] for name in INPUTS})
-    controller.do_step(k * 0.03, 0.03)
-    command = controller.get_outputs()
-    plant.set_inputs({**{f"u[{i}]": command[f"u[{i}]"] for i in range(1, 6)},
-                      "lift_off_request": command["lift_off_request"]})
-    plant.do_step(k * 0.03, 0.03)
-    return command, plant.get_outputs()
+    return closed_loop_step(plant, controller, k * 0.03)
 
 
 def run(plant, controller, seconds, start=0):
