@@ -53,15 +53,23 @@ def random_scenario(seed: int):
              "random_run_min": 0.25, "random_run_max": 0.45}, 30.0, 5, 5)
 
 
+def base_plant_parameters() -> dict:
+    """The plant parameters of configs/biped_base.toml (so a campaign run = `biped-cosim run`)."""
+    from cosim.config import read_config_file
+
+    data = read_config_file(ROOT / "configs" / "biped_base.toml")
+    return dict(data["instances"]["plant"].get("parameters", {}))
+
+
 def run_one(args) -> dict:
     name, plant_params, duration, ups, downs, controller_params = args
 
-    from components.controller.loop import closed_loop_step
+    from components.controller.loop import closed_loop_step, macro_step_time
     from components.controller.nmpc import Controller
     from components.plant import Plant
 
     plant = Plant("plant")
-    plant.set_parameters(plant_params)
+    plant.set_parameters({**base_plant_parameters(), **plant_params})
     plant.initialize(0.0)
     controller = Controller("controller")
     controller.set_parameters(controller_params)
@@ -71,7 +79,7 @@ def run_one(args) -> dict:
     steps = int(round(duration / 0.03))
     k = 0
     for k in range(steps):
-        _, out = closed_loop_step(plant, controller, k * 0.03)
+        _, out = closed_loop_step(plant, controller, macro_step_time(k))
         torso = max(torso, abs(math.degrees(out["theta[3]"])))
         if out["fallen"]:
             break

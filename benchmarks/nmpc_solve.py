@@ -30,6 +30,7 @@ import casadi as ca  # noqa: E402
 import numpy as np  # noqa: E402
 
 from components.controller import codegen  # noqa: E402
+from components.controller.loop import macro_step_time  # noqa: E402
 from components.controller.nmpc import Controller  # noqa: E402
 from components.controller.ocp import PhaseOcp  # noqa: E402
 from components.controller.settings import NmpcSettings  # noqa: E402
@@ -50,14 +51,14 @@ def record(seconds: float, stairs: str, controller_params: dict) -> list[tuple]:
     for k in range(int(round(seconds / 0.03))):
         out = plant.get_outputs()
         controller.set_inputs({n: out[n] for n in names})
-        controller.do_step(k * 0.03, 0.03)
+        controller.do_step(macro_step_time(k), 0.03)
         phase, P, guess, lam = controller.nmpc.last_problem
         command = controller.get_outputs()
         problems.append((phase, P.copy(), np.asarray(guess).copy(),
                          None if lam is None else np.asarray(lam).copy()))
         plant.set_inputs({**{f"u[{i}]": command[f"u[{i}]"] for i in range(1, 6)},
                           "lift_off_request": command["lift_off_request"]})
-        plant.do_step(k * 0.03, 0.03)
+        plant.do_step(macro_step_time(k), 0.03)
         if plant.get_outputs()["fallen"]:
             break
     return problems

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from components.component import ComponentError
-from components.controller.loop import CONTROLLER_INPUTS as INPUTS, closed_loop_step
+from components.controller.loop import CONTROLLER_INPUTS as INPUTS, closed_loop_step, macro_step_time
 from components.controller.nmpc import Controller
 from components.controller.solver import STATUS_OK
 from components.plant import Plant
@@ -26,7 +26,7 @@ def make_loop(plant_parameters=None, controller_parameters=None):
 
 
 def step(plant, controller, k):
-    return closed_loop_step(plant, controller, k * 0.03)
+    return closed_loop_step(plant, controller, macro_step_time(k))
 
 
 def run(plant, controller, seconds, start=0):
@@ -136,3 +136,24 @@ def test_climbs_one_step():
     summary = plant.summary()
     assert not summary["fell"], summary["fall_reason"]
     assert summary["stairs_ascended"] == 1
+
+
+def test_closed_loop_step_equals_the_master_bit_for_bit(tmp_path):
+    """A campaign (closed_loop_step) and `biped-cosim run` of the same scenario are the same run."""
+    import csv
+    from pathlib import Path
+
+    from cosim.run import run_system
+
+    config = Path(__file__).resolve().parents[1] / "configs" / "paper_stairs_swapped.toml"
+    run_system(config, tmp_path, stop_time=0.6)
+    rows = list(csv.DictReader(open(tmp_path / "results.csv")))
+    from cosim.config import read_config_file
+
+    plant, controller = make_loop(read_config_file(config)["instances"]["plant"]["parameters"])
+    for k in range(20):
+        _, out = step(plant, controller, k)
+        row = rows[k + 1]
+        assert float(row["time"]) == macro_step_time(k + 1)
+        for name in [f"theta[{i}]" for i in range(1, 6)] + [f"theta_dot[{i}]" for i in range(1, 6)]:
+            assert float(row[f"plant.{name}"]) == out[name], (k, name)
