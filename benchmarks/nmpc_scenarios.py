@@ -64,22 +64,23 @@ def base_plant_parameters() -> dict:
 def run_one(args) -> dict:
     name, plant_params, duration, ups, downs, controller_params = args
 
-    from components.controller.loop import closed_loop_step, macro_step_time
+    from components.controller.loop import closed_loop_step, initialize_loop, macro_step_time
     from components.controller.nmpc import Controller
+    from components.identifier import Identifier
     from components.plant import Plant
 
     plant = Plant("plant")
     plant.set_parameters({**base_plant_parameters(), **plant_params})
-    plant.initialize(0.0)
     controller = Controller("controller")
     controller.set_parameters(controller_params)
-    controller.initialize(0.0)
+    identifier = Identifier("identifier") if controller.parameters.model == "rbf" else None
+    initialize_loop(plant, controller, identifier)
     start = time.perf_counter()
     torso = 0.0
     steps = int(round(duration / 0.03))
     k = 0
     for k in range(steps):
-        _, out = closed_loop_step(plant, controller, macro_step_time(k))
+        _, out = closed_loop_step(plant, controller, macro_step_time(k), identifier=identifier)
         torso = max(torso, abs(math.degrees(out["theta[3]"])))
         if out["fallen"]:
             break

@@ -30,7 +30,7 @@ import casadi as ca  # noqa: E402
 import numpy as np  # noqa: E402
 
 from components.controller import codegen  # noqa: E402
-from components.controller.loop import macro_step_time  # noqa: E402
+from components.controller.loop import CONTROLLER_INPUTS, macro_step_time  # noqa: E402
 from components.controller.nmpc import Controller  # noqa: E402
 from components.controller.ocp import PhaseOcp  # noqa: E402
 from components.controller.settings import NmpcSettings  # noqa: E402
@@ -46,7 +46,7 @@ def record(seconds: float, stairs: str, controller_params: dict) -> list[tuple]:
     controller = Controller("controller")
     controller.set_parameters(controller_params)
     controller.initialize(0.0)
-    names = [p.name for p in Controller.input_ports()]
+    names = CONTROLLER_INPUTS
     problems = []
     for k in range(int(round(seconds / 0.03))):
         out = plant.get_outputs()

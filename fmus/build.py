@@ -34,6 +34,7 @@ from fmus.slave import SPEC_FILE, SPEC_FORMAT, FmuSpecError, import_component, p
 PROJECT_COMPONENTS: dict[str, str] = {
     "Plant": "components.plant:Plant",
     "Controller": "components.controller.nmpc:Controller",
+    "Identifier": "components.identifier:Identifier",
     "ReferenceWalker": "components.reference_gait:ReferenceWalker",
     "Oscillator": "components.examples:Oscillator",
     "PDController": "components.examples:PDController",

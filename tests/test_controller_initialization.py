@@ -4,6 +4,7 @@ semantics), so the plant's first 30 ms step is not driven by zero start torques.
 import pytest
 
 from components.component import ComponentStepError
+from components.controller.loop import CONTROLLER_INPUTS
 from components.controller.nmpc import Controller
 from components.plant import Plant
 
@@ -13,7 +14,7 @@ def plant_reading():
     plant = Plant("plant")
     plant.initialize(0.0)
     outputs = plant.get_outputs()
-    names = [p.name for p in Controller.input_ports()]
+    names = CONTROLLER_INPUTS
     return {name: outputs[name] for name in names}
 
 

@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 from components.component import ComponentError
-from components.controller.loop import CONTROLLER_INPUTS as INPUTS, closed_loop_step, macro_step_time
+from components.controller.loop import (CONTROLLER_INPUTS as INPUTS, closed_loop_step,
+                                        initialize_loop, macro_step_time)
 from components.controller.nmpc import Controller
 from components.controller.solver import STATUS_OK
 from components.plant import Plant
@@ -18,10 +19,9 @@ from components.plant_checks import assumption_margins
 def make_loop(plant_parameters=None, controller_parameters=None):
     plant = Plant("plant")
     plant.set_parameters(plant_parameters or {})
-    plant.initialize(0.0)
     controller = Controller("controller")
     controller.set_parameters(controller_parameters or {})
-    controller.initialize(0.0)
+    initialize_loop(plant, controller)
     return plant, controller
 
 
@@ -64,7 +64,7 @@ def test_bad_parameters_give_errors_naming_them():
     with pytest.raises(ComponentError, match="solver must be one of"):
         controller.set_parameters({"solver": "fmincon"})
     controller.set_parameters({"model": "rbf"})
-    with pytest.raises(ComponentError, match='"model" = "rbf"'):
+    with pytest.raises(ComponentError, match=r'model = "rbf" needs the identifier.*rbf\[1\.\.'):
         controller.initialize(0.0)
 
 
@@ -72,10 +72,7 @@ def test_first_torque_passes_the_plants_own_checks():
     """From the plant's double-support start: the controller's first torque, applied to the plant's
     state, satisfies every assumption the plant checks (CoP in the rear foot, forces, limits)."""
     plant, controller = make_loop()
-    out = plant.get_outputs()
-    controller.set_inputs({name: out[name] for name in INPUTS})
-    controller.do_step(0.0, 0.03)
-    command = controller.get_outputs()
+    command = controller.get_outputs()  # computed at initialisation, from the plant's state
     u = [command[f"u[{i}]"] for i in range(1, 6)]
     assert command["solver_status"] == STATUS_OK
     assert max(abs(v) for v in u) <= 350.0

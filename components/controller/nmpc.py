@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from components import rbf
 from components.biped_model import BipedModel, relabel
 from components.component import Component, ComponentError, ComponentStepError, Port, vector_ports
 from components.controller.lift_off import DoubleSupportState, lift_off_requested
@@ -55,6 +56,9 @@ class Nmpc:
                      for phase in (SINGLE_SUPPORT, DOUBLE_SUPPORT)}
         self.solvers = {phase: make_solver(ocp) for phase, ocp in self.ocps.items()}
         self.projection = TorqueProjection(self.settings, self.model)
+        #: the identifier's RBF network (components/rbf.py), read by the "rbf" predictor; the
+        #: Controller sets it from its rbf[...] inputs before every step
+        self.network = np.zeros(rbf.NETWORK_SIZE)
         # cold starts (phase changes) may iterate longer
         if self.settings.solver == "sqp-rti":
             from components.controller.solver import RealTimeIteration
@@ -128,7 +132,7 @@ class Nmpc:
         high = np.deg2rad(np.array(st.theta_max_deg, dtype=float))
         if terrain["dest_z"] < -1e-3:  # stepping down: the stance shank may lean further
             high[0] = max(high[0], np.deg2rad(st.descending_theta1_max_deg))
-        return LAYOUT.pack(theta, theta_dot, p, terrain, limits=(low, high))
+        return LAYOUT.pack(theta, theta_dot, p, terrain, limits=(low, high), network=self.network)
 
     def _destination(self, theta, theta_dot, reading, points) -> str:
         """The tread the swing foot aims at: the one whose landing window holds the foothold target
@@ -347,6 +351,9 @@ _STAIR_INPUTS = (
 )
 
 
+_RBF_INPUTS = tuple(f"rbf[{i}]" for i in range(1, rbf.NETWORK_SIZE + 1))
+
+
 class Controller(Component):
     """The NMPC as a co-simulation component (instance name `controller` in the scenarios).
 
@@ -362,6 +369,8 @@ class Controller(Component):
         *vector_ports("theta_dot", 5, "input", "rad/s", "absolute link angular velocity"),
         Port("phase", "input", "Integer", "", 0, "0 single support, 1 double support", 0, 1),
         *(Port(name, "input", "Real", "m", 0.0, text) for name, text in _STAIR_INPUTS),
+        *vector_ports("rbf", rbf.NETWORK_SIZE, "input", "",
+                      'the identifier\'s RBF network (components/rbf.py), used with model = "rbf"'),
         *vector_ports("u", 5, "output", "N.m", "joint torque"),
         Port("lift_off_request", "output", "Boolean", "", False,
              "true: end double support (lift the rear foot) at the end of this step"),
@@ -375,10 +384,12 @@ class Controller(Component):
     )
 
     def _initialize(self, start_time: float) -> None:
-        try:
-            self.nmpc = Nmpc(self.parameters)
-        except NotImplementedError as error:
-            raise ComponentError(f"{self.name}: {error}") from error
+        self.nmpc = Nmpc(self.parameters)
+        if self.parameters.model == "rbf" and not any(self._network()):
+            raise ComponentError(
+                f'{self.name}: model = "rbf" needs the identifier\'s network on the inputs '
+                f'rbf[1..{rbf.NETWORK_SIZE}] (connect "identifier.rbf -> controller.rbf"; '
+                f'configs/biped_base.toml does); they are all zero')
         if self.inputs_given:
             # FMI semantics: the outputs after initialisation follow from the inputs given, so the
             # plant's first step gets this state's torques rather than the zero start values
@@ -388,6 +399,8 @@ class Controller(Component):
         theta = [self.inputs[f"theta[{i}]"] for i in range(1, 6)]
         theta_dot = [self.inputs[f"theta_dot[{i}]"] for i in range(1, 6)]
         reading = StairReading.from_inputs(self.inputs)
+        if self.parameters.model == "rbf":
+            self.nmpc.network = self._network()
         try:
             out = self.nmpc.step(theta, theta_dot, int(self.inputs["phase"]), reading)
         except np.linalg.LinAlgError as error:
@@ -403,6 +416,9 @@ class Controller(Component):
         self.outputs["solver_failures"] = int(self.nmpc.failures)
         self.outputs["cost"] = float(out.cost) if np.isfinite(out.cost) else 0.0
         self.outputs["lyapunov_value"] = float(out.lyapunov) if np.isfinite(out.lyapunov) else 0.0
+
+    def _network(self) -> np.ndarray:
+        return np.array([self.inputs[name] for name in _RBF_INPUTS], dtype=float)
 
     def _get_state(self):
         return self.nmpc.get_state() if self.initialized else None

@@ -29,6 +29,7 @@ from functools import cached_property
 import casadi as ca
 import numpy as np
 
+from components import rbf
 from components.biped_model import SymbolicBiped
 from components.controller.settings import NmpcSettings
 from components.robot import PARAMETER_VECTOR_SIZE, RobotParameters
@@ -106,15 +107,18 @@ class ParameterLayout:
         offset = 0
         for name, size in (("theta", 5), ("theta_dot", 5), ("model", PARAMETER_VECTOR_SIZE),
                            *((n, 1) for n in TERRAIN_NAMES), ("touchdown", TOUCHDOWN_MAP_SIZE),
-                           ("theta_low", 5), ("theta_high", 5)):
+                           ("theta_low", 5), ("theta_high", 5), ("network", rbf.NETWORK_SIZE)):
             self.slices[name] = slice(offset, offset + size)
             offset += size
         self.size = offset
 
     def pack(self, theta, theta_dot, model, terrain: dict[str, float],
-             touchdown: np.ndarray | None = None, limits=None) -> np.ndarray:
-        """`limits`: (low, high) joint-angle limits (rad) of the prediction (default: Table 2)."""
+             touchdown: np.ndarray | None = None, limits=None, network=None) -> np.ndarray:
+        """`limits`: (low, high) joint-angle limits (rad) of the prediction (default: Table 2);
+        `network`: the identifier's RBF network (rbf.LAYOUT; used by the "rbf" predictor only)."""
         vector = np.zeros(self.size)
+        if network is not None:
+            vector[self.slices["network"]] = network
         if touchdown is not None:
             vector[self.slices["touchdown"]] = touchdown
         if limits is None:
@@ -291,11 +295,6 @@ class PhaseOcp:
     def __init__(self, settings: NmpcSettings, phase: int, robot: RobotParameters | None = None):
         if phase not in (SINGLE_SUPPORT, DOUBLE_SUPPORT):
             raise ValueError(f"phase must be 0 (single) or 1 (double support), got {phase!r}")
-        if settings.model != "exact":
-            raise NotImplementedError(
-                f'"model" = "{settings.model}": only the "exact" predictor (the hand-derived '
-                f'dynamics, its parameters as NLP parameters) is built into the OCP yet; the RBF '
-                f'predictor needs the identifier\'s network as a CasADi function')
         self.settings = settings
         self.phase = phase
         self.robot = robot or RobotParameters()
@@ -314,6 +313,16 @@ class PhaseOcp:
         P = ca.SX.sym("P", self.layout.size)
         par = {name: self.layout.symbol(P, name) for name in self.layout.slices}
         p = par["model"]
+        network = par["network"]
+
+        def torque(qk, vk, ak, lk):
+            """The predictor: inverse dynamics of the hand-derived model (parameters p), plus the
+            identifier's RBF torque residual with model = "rbf" (components/rbf.py)."""
+            u = self.model.inverse_dynamics(qk, vk, ak, lk, p)
+            if st.model == "rbf":
+                u = u + rbf.residual_expression(qk, vk, ak, network)
+            return u
+
         total_mass = ca.sum1(p[5:10])
         weight = total_mass * p[20]
 
@@ -389,7 +398,7 @@ class PhaseOcp:
         tau_max = st.torque_limit_nm
         rsqrt = np.sqrt(np.asarray(st.R, dtype=float))
         for k in range(N):
-            u = self.model.inverse_dynamics(q[k], v[k], acc[:, k], lam[:, k], p)
+            u = torque(q[k], v[k], acc[:, k], lam[:, k])
             force = self.model.stance_ground_force(q[k], v[k], acc[:, k], lam[:, k], p)
             fx, fz = force[0], force[1]
             torques.append(u)
@@ -424,7 +433,7 @@ class PhaseOcp:
             if k == 0:
                 acc_end = end0[0:5]
                 lam_end = end0[5:7] if double else ca.SX.zeros(2)
-                add("end_dynamics", (self.model.inverse_dynamics(q[1], v[1], acc_end, lam_end, p)
+                add("end_dynamics", (torque(q[1], v[1], acc_end, lam_end)
                                      - u) / tau_max, 0.0, 0.0, 0)
                 if double:
                     add("end_closure", self.model.swing_ankle_jacobian(q[1], p) @ acc_end

@@ -1,0 +1,141 @@
+"""The RBF network (components/rbf.py) and the identifier component (components/identifier.py)."""
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from components import rbf
+from components.component import ComponentError
+from components.identifier import Identifier, offline_network
+from components.plant import Plant
+from components.reference_gait import ComputedTorqueWalker
+
+STATE = [f"theta[{i}]" for i in range(1, 6)] + [f"theta_dot[{i}]" for i in range(1, 6)]
+
+
+def identifier_inputs(plant_outputs, u):
+    values = {name: plant_outputs[name] for name in STATE + ["phase", "stance_leg", "step_count"]}
+    values.update({f"u[{i + 1}]": float(u[i]) for i in range(5)})
+    return values
+
+
+def walk_with_identifier(plant_parameters, seconds, identifier_parameters=None):
+    """The computed-torque walker drives the plant; the identifier trains on every step. Returns
+    (identifier, [(prediction_error, model_error)] per trained sample)."""
+    plant = Plant("plant")
+    plant.set_parameters(plant_parameters)
+    plant.initialize(0.0)
+    identifier = Identifier("identifier")
+    identifier.set_parameters(identifier_parameters or {})
+    out = plant.get_outputs()
+    identifier.set_inputs(identifier_inputs(out, np.zeros(5)))
+    identifier.initialize(0.0)
+    walker = ComputedTorqueWalker()
+    errors = []
+    for n in range(int(round(seconds / 0.03))):
+        t = n * 0.03
+        u, request = walker(t, out)
+        plant.set_inputs({**{f"u[{i + 1}]": u[i] for i in range(5)}, "lift_off_request": request})
+        plant.do_step(t, 0.03)
+        out = plant.get_outputs()
+        if out["fallen"]:
+            break
+        before = identifier.get_output("samples")
+        identifier.set_inputs(identifier_inputs(out, u))
+        identifier.do_step(t, 0.03)
+        if identifier.get_output("samples") > before:
+            errors.append((identifier.get_output("prediction_error_nm"),
+                           identifier.get_output("model_error_nm")))
+    return identifier, np.array(errors)
+
+
+def test_casadi_expression_equals_the_numpy_network():
+    vector = np.array(offline_network(400, 3.0, 0, 0.03))
+    rng = np.random.default_rng(1)
+    q, v, a = ca.SX.sym("q", 5), ca.SX.sym("v", 5), ca.SX.sym("a", 5)
+    net = ca.SX.sym("net", rbf.NETWORK_SIZE)
+    f = ca.Function("r", [q, v, a, net], [rbf.residual_expression(q, v, a, net)])
+    mean = vector[rbf.LAYOUT.mean]
+    for _ in range(5):
+        x = mean + rng.normal(0.0, 0.5, 15)
+        symbolic = np.asarray(f(x[:5], x[5:10], x[10:], vector)).ravel()
+        assert np.allclose(symbolic, rbf.predict(x, vector), rtol=1e-12, atol=1e-12)
+
+
+def test_the_zero_network_predicts_zero():
+    assert np.all(rbf.predict(np.ones(15), np.zeros(rbf.NETWORK_SIZE)) == 0.0)
+
+
+def test_nlms_learns_a_representable_target():
+    """Targets that the output layer can represent exactly are learnt to a small error."""
+    vector = np.array(offline_network(400, 3.0, 0, 0.03))
+    truth = np.random.default_rng(2).normal(0.0, 1.0, (rbf.N_OUTPUTS, rbf.N_OUTPUT_WEIGHTS))
+    mean = vector[rbf.LAYOUT.mean]
+    rng = np.random.default_rng(3)
+    errors = []
+    for _ in range(3000):
+        x = mean + rng.normal(0.0, 0.3, 15) / np.maximum(vector[rbf.LAYOUT.inv_scale], 1e-9)
+        vector, error = rbf.nlms_update(vector, x, truth @ rbf.features(x, vector), rate=0.5)
+        errors.append(np.abs(error).max())
+    assert np.median(errors[-100:]) < 0.05 * np.median(errors[:100])
+
+
+def test_offline_network_is_deterministic_and_beats_the_nominal_model():
+    first = offline_network.__wrapped__(400, 3.0, 0, 0.03)
+    assert first == offline_network.__wrapped__(400, 3.0, 0, 0.03)
+    # on the nominal robot (no on-line training) the network predicts the discretisation error
+    _, errors = walk_with_identifier({}, 6.0, {"learning_rate": 0.0})
+    assert len(errors) > 50
+    prediction, model = np.median(errors, axis=0)
+    assert prediction < 0.3 * model, (prediction, model)
+
+
+def test_online_training_follows_a_heavier_torso():
+    """+30 % torso mass and inertia: the a-priori error of the network falls well below the
+    nominal model's error within the first 2 s of walking."""
+    _, errors = walk_with_identifier({"torso_mass_scale": 1.3, "torso_inertia_scale": 1.3}, 2.5)
+    assert len(errors) >= 40
+    prediction, model = np.median(errors[20:], axis=0)
+    assert model > 3.0  # the nominal model is clearly wrong here (N m, RMS over the joints)
+    assert prediction < 0.5 * model, (prediction, model)
+
+
+def test_only_whole_single_support_steps_are_samples():
+    identifier, errors = walk_with_identifier({}, 1.2)
+    # the walk starts with a 0.6 s double support: at most (1.2 - 0.6) / 0.03 samples
+    assert 0 < identifier.get_output("samples") <= 20
+    assert identifier.get_output("samples") == len(errors)
+
+
+def test_a_paused_identifier_continues_identically():
+    identifier, _ = walk_with_identifier({"torso_mass_scale": 1.3}, 1.5)
+    saved = identifier.get_state()
+    rng = np.random.default_rng(4)
+    sample = {**{name: value for name, value in identifier.inputs.items()}}
+    sample.update({f"theta_dot[{i}]": identifier.inputs[f"theta_dot[{i}]"] + rng.normal(0, 0.01)
+                   for i in range(1, 6)})
+    identifier.set_inputs(sample)
+    identifier.do_step(1.5, 0.03)
+    straight = identifier.get_outputs()
+    identifier.set_state(saved)
+    identifier.set_inputs(sample)
+    identifier.do_step(1.5, 0.03)
+    assert identifier.get_outputs() == straight
+
+
+def test_bad_use_names_the_problem():
+    identifier = Identifier("identifier")
+    with pytest.raises(ComponentError, match='no parameter named "learning_rat".*"learning_rate"'):
+        identifier.set_parameters({"learning_rat": 0.1})
+    with pytest.raises(ComponentError, match="learning_rate"):
+        identifier.set_parameters({"learning_rate": 3.0})
+    identifier.initialize(0.0)
+    with pytest.raises(ComponentError, match="step_s"):
+        identifier.do_step(0.0, 0.01)
+
+
+def test_port_table():
+    ports = Identifier.port_map()
+    assert sum(1 for n in ports if n.startswith("rbf[")) == rbf.NETWORK_SIZE
+    assert ports["u[1]"].causality == "input" and ports["u[1]"].unit == "N.m"
+    assert ports["prediction_error_nm"].causality == "output"
