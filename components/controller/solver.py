@@ -45,23 +45,32 @@ def nlp_arguments(ocp: PhaseOcp, P, w_guess, lam_guess=None) -> dict:
 
 
 @contextlib.contextmanager
-def quiet_native_stdout():
-    """Silence the C library's stdout (file descriptor 1) while a solver is built: qpOASES prints
-    its licence banner at construction whatever `printLevel` says. Python's own stdout is flushed
-    first and restored after."""
+def quiet_native_stdout(descriptors=(1,)):
+    """Silence the C libraries' output on these file descriptors (1: stdout, 2: stderr) while a
+    solver is built or called: qpOASES prints its licence banner at construction and "ERROR: ..."
+    lines on a failed QP whatever `printLevel` says (a failure is reported through
+    solver_status and solver_failures instead). Python's own streams are flushed first and the
+    descriptors restored after."""
     sys.stdout.flush()
+    sys.stderr.flush()
+    saved = []
     try:
-        saved = os.dup(1)
-    except OSError:  # no file descriptor 1 (e.g. an embedding host): nothing to silence
+        for fd in descriptors:
+            saved.append((fd, os.dup(fd)))
+    except OSError:  # no such descriptor (e.g. an embedding host): nothing to silence
+        for _, copy in saved:
+            os.close(copy)
         yield
         return
     devnull = os.open(os.devnull, os.O_WRONLY)
     try:
-        os.dup2(devnull, 1)
+        for fd, _ in saved:
+            os.dup2(devnull, fd)
         yield
     finally:
-        os.dup2(saved, 1)
-        os.close(saved)
+        for fd, copy in saved:
+            os.dup2(copy, fd)
+            os.close(copy)
         os.close(devnull)
 
 
@@ -126,8 +135,9 @@ class RealTimeIteration(_Base):
             done += 1
             H, grad, g, J = self.linearize(w, P)
             g = np.asarray(g).ravel()
-            result = self.qp(h=H, g=grad, a=J, lba=self.ocp.lbg - g, uba=self.ocp.ubg - g,
-                             lbx=self.ocp.lbw - w, ubx=self.ocp.ubw - w, lam_a0=lam)
+            with quiet_native_stdout((1, 2)):
+                result = self.qp(h=H, g=grad, a=J, lba=self.ocp.lbg - g, uba=self.ocp.ubg - g,
+                                 lbx=self.ocp.lbw - w, ubx=self.ocp.ubw - w, lam_a0=lam)
             stats = self.qp.stats()
             if not stats.get("success", False):
                 status, message = STATUS_FAILED, str(stats.get("return_status", "qp failed"))
@@ -178,7 +188,8 @@ class SqpMethod(_Base):
 
     def solve(self, P, w_guess, lam_guess=None) -> SolveResult:
         start = time.perf_counter()
-        result = self.solver(**nlp_arguments(self.ocp, P, w_guess, lam_guess))
+        with quiet_native_stdout((1, 2)):
+            result = self.solver(**nlp_arguments(self.ocp, P, w_guess, lam_guess))
         stats = self.solver.stats()
         return_status = stats.get("return_status", "")
         if stats.get("success", False):
@@ -220,7 +231,8 @@ class Ipopt(_Base):
 
     def solve(self, P, w_guess, lam_guess=None) -> SolveResult:
         start = time.perf_counter()
-        result = self.solver(**nlp_arguments(self.ocp, P, w_guess, lam_guess))
+        with quiet_native_stdout((1, 2)):
+            result = self.solver(**nlp_arguments(self.ocp, P, w_guess, lam_guess))
         stats = self.solver.stats()
         elapsed = 1e3 * (time.perf_counter() - start)
         return_status = stats.get("return_status", "")
