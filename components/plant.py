@@ -361,6 +361,30 @@ class Plant(Component):
         self.backend.reset(internal["hybrid"])
         self._summary = dict(internal["summary"])
 
+    def replace_state(self, theta, theta_dot) -> None:
+        """Put the robot at these angles (rad) and rates (rad/s), present labelling, with the stance
+        foot where it is; single support only (the analyses' perturbations). Raises ComponentError
+        if that puts the swing foot into the ground or the robot is not in single support."""
+        state = self.backend.state
+        if state.phase != SINGLE_SUPPORT or state.fallen:
+            raise ComponentError(f"{self.name}: replace_state needs a standing robot in single "
+                                 f"support (phase is {state.phase}, fallen {state.fallen})")
+        values = [float(v) for v in (*theta, *theta_dot)]
+        if len(values) != 10 or not all(math.isfinite(v) for v in values):
+            raise ComponentError(f"{self.name}: replace_state needs 5 finite angles and 5 finite "
+                                 f"rates, got {theta!r}, {theta_dot!r}")
+        candidate = state.evolve(theta=tuple(values[:5]), theta_dot=tuple(values[5:]))
+        self.backend.reset(candidate)
+        swing = self.backend.snapshot().sample.points["swing_ankle"]
+        clearance = self.terrain.segment_clearance(
+            (float(swing[0]), float(swing[1])), (float(swing[0]) + self.checks.foot_length,
+                                                 float(swing[1])))
+        if clearance < -self.checks.penetration_tolerance:
+            self.backend.reset(state)
+            raise ComponentError(f"{self.name}: replace_state puts the swing foot {-clearance:.4f} m "
+                                 f"into the terrain at x={float(swing[0]):.4f} m")
+        self._update_outputs()
+
     @property
     def hybrid_state(self) -> HybridState:
         return self.backend.state

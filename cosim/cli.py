@@ -6,7 +6,7 @@
     biped-cosim plot DIR                                   redraw DIR/plots from DIR/results.csv
     biped-cosim validate --json FILE                       model cross-validation (validation.report)
     biped-cosim fmus build --out DIR [--component NAME]... build FMI 2.0 FMUs (docs/fmus.md)
-    biped-cosim analyze poincare --config C --walks N --json FILE   (not implemented yet)
+    biped-cosim analyze poincare --config C --walks N --json FILE [--set I.P=V] [--jobs J]
     biped-cosim bench --json FILE [--quick] [--only NAME...] the benchmark suite (docs/benchmarks.md)
 
 Exit status: 0 completed or stopped by a stop condition, 1 the run failed (an error inside a
@@ -94,6 +94,14 @@ def build_parser() -> argparse.ArgumentParser:
     poincare.add_argument("--config", required=True, metavar="CONFIG")
     poincare.add_argument("--walks", type=int, required=True, metavar="N")
     poincare.add_argument("--json", required=True, metavar="FILE")
+    poincare.add_argument("--set", dest="overrides", action="append", default=[],
+                          metavar="INSTANCE.PARAM=VALUE", help="override a parameter (repeatable)")
+    poincare.add_argument("--jobs", type=int, default=1, help="walks run in this many processes")
+    poincare.add_argument("--delta", type=float, default=0.05,
+                          help="central-difference step of the Jacobian (rad, rad/s; paper 0.05)")
+    poincare.add_argument("--walk-time", type=float, default=8.0, metavar="S",
+                          help="simulated time of each walk (s)")
+    poincare.add_argument("--seed", type=int, default=0)
 
     bench = commands.add_parser(
         "bench", help="the benchmark suite",
@@ -190,6 +198,28 @@ def command_validate(args) -> int:
     return status if isinstance(status, int) else EXIT_FAILED
 
 
+def command_analyze(args) -> int:
+    """`analyze poincare`: the Poincare-map analysis (analysis/poincare.py); writes --json."""
+    from analysis.poincare import AnalysisError, PoincareSettings, print_progress, run_poincare, write_json
+    from cosim.issues import ConfigError
+
+    try:
+        settings = PoincareSettings(walks=args.walks, delta=args.delta, walk_time_s=args.walk_time,
+                                    seed=args.seed)
+        result = run_poincare(args.config, args.walks, args.overrides, settings, jobs=args.jobs,
+                              progress=print_progress)
+    except (AnalysisError, ConfigError) as error:
+        raise CliError(f"analyze poincare: {error}") from None
+    write_json(result, args.json)
+    if result.get("max_abs_eigenvalue") is None:
+        print(f"analyze poincare: {result.get('error')}; details in {args.json}", file=sys.stderr)
+        return EXIT_FAILED
+    print(f"fixed point from {result['section_points']} section points of {args.walks} walks "
+          f"({result['walks_fallen']} fell); max |eigenvalue| = {result['max_abs_eigenvalue']:.4f} "
+          f"({'stable' if result['stable'] else 'NOT stable'}); written to {args.json}")
+    return EXIT_OK
+
+
 def command_fmus(args) -> int:
     """`fmus build`: build every requested FMU (one failing does not stop the others), validate."""
     from fmus.build import FmuBuildError, PROJECT_COMPONENTS, build_fmus, resolve_spec
@@ -246,19 +276,13 @@ def command_bench(args) -> int:
     return EXIT_FAILED if failed else EXIT_OK
 
 
-def not_implemented(what: str):
-    def command(args) -> int:
-        raise CliError(f"{what}: not implemented yet")
-    return command
-
-
 COMMANDS = {
     "run": command_run,
     "check": command_check,
     "plot": command_plot,
     "validate": command_validate,
     "fmus": command_fmus,
-    "analyze": not_implemented("analyze poincare"),
+    "analyze": command_analyze,
     "bench": command_bench,
 }
 

@@ -1,0 +1,1 @@
+"""Analyses of closed-loop walks (Poincare map, Lyapunov function)."""
