@@ -7,6 +7,7 @@
     biped-cosim validate --json FILE                       model cross-validation (validation.report)
     biped-cosim fmus build --out DIR [--component NAME]... build FMI 2.0 FMUs (docs/fmus.md)
     biped-cosim analyze poincare --config C --walks N --json FILE [--set I.P=V] [--jobs J]
+    biped-cosim analyze lyapunov --run DIR [--json FILE]
     biped-cosim bench --json FILE [--quick] [--only NAME...] the benchmark suite (docs/benchmarks.md)
 
 Exit status: 0 completed or stopped by a stop condition, 1 the run failed (an error inside a
@@ -102,6 +103,10 @@ def build_parser() -> argparse.ArgumentParser:
     poincare.add_argument("--walk-time", type=float, default=8.0, metavar="S",
                           help="simulated time of each walk (s)")
     poincare.add_argument("--seed", type=int, default=0)
+    lyapunov = analyses.add_parser("lyapunov", help="the Delta V <= 0 claim (Theorem 1) on a run")
+    lyapunov.add_argument("--run", required=True, metavar="DIR",
+                          help="a run directory written by `biped-cosim run` (its results.csv)")
+    lyapunov.add_argument("--json", metavar="FILE", help="also write the figures here")
 
     bench = commands.add_parser(
         "bench", help="the benchmark suite",
@@ -199,7 +204,18 @@ def command_validate(args) -> int:
 
 
 def command_analyze(args) -> int:
-    """`analyze poincare`: the Poincare-map analysis (analysis/poincare.py); writes --json."""
+    """`analyze poincare` (analysis/poincare.py) or `analyze lyapunov` (analysis/lyapunov.py)."""
+    if args.analysis == "lyapunov":
+        from analysis.lyapunov import LyapunovError, format_report, lyapunov_report
+        try:
+            report = lyapunov_report(args.run)
+        except LyapunovError as error:
+            raise CliError(f"analyze lyapunov: {error}") from None
+        if args.json:
+            from analysis.poincare import write_json
+            write_json(report, args.json)
+        print(format_report(report))
+        return EXIT_OK
     from analysis.poincare import AnalysisError, PoincareSettings, print_progress, run_poincare, write_json
     from cosim.issues import ConfigError
 
