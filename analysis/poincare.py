@@ -319,8 +319,26 @@ def run_poincare(config, walks: int = 50, overrides=(), settings: PoincareSettin
                          for e in eigenvalues[order]],
             max_abs_eigenvalue=float(np.abs(eigenvalues).max()),
             stable=bool(np.abs(eigenvalues).max() < 1.0))
+        summary["quadratic_lyapunov"] = step_to_step_lyapunov(jacobian)
     summary["wall_time_s"] = time.perf_counter() - started
     return summary
+
+
+def step_to_step_lyapunov(jacobian: np.ndarray) -> dict:
+    """A quadratic Lyapunov function of the linearised return map dx' = J dx: the solution P of
+    J' P J - P = -I (python-control's dlyap). It exists with P > 0 exactly when every eigenvalue of
+    J is inside the unit circle; then V(dx) = dx' P dx decreases by |dx|^2 every step."""
+    import control
+
+    if np.abs(np.linalg.eigvals(jacobian)).max() >= 1.0:
+        return {"exists": False, "reason": "an eigenvalue of J is on or outside the unit circle"}
+    P = control.dlyap(jacobian.T, np.eye(len(jacobian)))
+    P = 0.5 * (P + P.T)
+    eig = np.linalg.eigvalsh(P)
+    residual = float(np.abs(jacobian.T @ P @ jacobian - P + np.eye(len(P))).max())
+    return {"exists": bool(eig.min() > 0.0), "min_eigenvalue": float(eig.min()),
+            "max_eigenvalue": float(eig.max()), "equation_residual": residual,
+            "matrix": P.tolist()}
 
 
 def write_json(result: dict, path: str | Path) -> None:

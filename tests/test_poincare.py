@@ -14,6 +14,16 @@ from cosim.cli import main
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 
 
+def test_quadratic_lyapunov_of_a_stable_and_an_unstable_map():
+    from analysis.poincare import step_to_step_lyapunov
+    stable = np.array([[0.5, 0.3], [-0.2, 0.8]])
+    result = step_to_step_lyapunov(stable)
+    P = np.array(result["matrix"])
+    assert result["exists"] and result["min_eigenvalue"] > 0.0
+    assert np.allclose(stable.T @ P @ stable - P, -np.eye(2), atol=1e-10)
+    assert step_to_step_lyapunov(np.array([[1.1, 0.0], [0.0, 0.2]]))["exists"] is False
+
+
 def test_bad_settings_name_the_setting():
     with pytest.raises(AnalysisError, match="walks must be >= 1"):
         PoincareSettings(walks=0)
