@@ -85,7 +85,7 @@ def build_parser() -> argparse.ArgumentParser:
     build.add_argument("--out", required=True, metavar="DIR")
     build.add_argument("--component", dest="components", action="append", default=[],
                        metavar="NAME",
-                       help="a component to build: Plant, Controller, ReferenceWalker, Oscillator, "
+                       help="a component to build: Plant, Controller, Identifier, ReferenceWalker, Oscillator, "
                             "PDController, Counter, Relay, or any \"module:Class\"; repeatable "
                             "(default: all of those names)")
 
