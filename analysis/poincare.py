@@ -149,7 +149,7 @@ class ClosedLoop:
         self.plant.do_step(t, 0.03)
         measured = self.plant.get_outputs()
         if self.identifier is not None:
-            self.identifier.set_inputs(_identifier_inputs(self.identifier, measured, command))
+            self.identifier.set_inputs(_identifier_inputs(self.identifier, measured))
             self.identifier.do_step(t, 0.03)
             self.controller.set_inputs(_network_of(self.identifier))
         lifted = before_phase == 1 and command["lift_off_request"] and measured["phase"] == 0

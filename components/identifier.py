@@ -7,10 +7,10 @@ discretisation (components/rbf.py, docs/identifier.md):
 
     r = u_applied - ID_nominal(q_n, v_n, (v_{n+1} - v_n) / h)
 
-Wiring (configs: order plant, identifier, controller, Gauss-Seidel). At the step [t_n, t_{n+1}]
-the identifier reads the plant's state at t_{n+1} and the torque u_n the controller sent at t_n
-(which the plant held over the step: a backward link, one step old by construction), pairs them
-with the state it kept from t_n, and trains on that sample if the robot was in single support
+Wiring (configs/biped_base.toml): the identifier reads the plant's state and the torque the
+plant held over its last step (`plant.u_held`: both from the same plant step, so the pairing is
+right under Gauss-Seidel and Jacobi alike), pairs them with the state it kept from the previous
+communication point, and trains on that sample if the robot was in single support
 over the whole step with the same stance leg (no impact, no lift-off, no relabelling inside it).
 Its output `rbf[1..N]` is the whole network as one vector (rbf.LAYOUT), read by the controller
 with `model = "rbf"`.
@@ -128,8 +128,8 @@ class Identifier(Component):
         Port("phase", "input", "Integer", "", 1, "0 single, 1 double support", 0, 1),
         Port("stance_leg", "input", "Integer", "", 0, "physical leg in stance", 0, 1),
         Port("step_count", "input", "Integer", "", 0, "touchdowns so far", 0),
-        *vector_ports("u", 5, "input", "N.m", "the torque applied over the last step (the "
-                      "controller's previous output)"),
+        *vector_ports("u", 5, "input", "N.m", "the torque the plant held over its last step "
+                      "(plant.u_held)"),
         *vector_ports("rbf", rbf.NETWORK_SIZE, "output", "",
                       "the network (components/rbf.py LAYOUT: normalisation, centres, widths, "
                       "output layer)"),

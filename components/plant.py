@@ -199,6 +199,9 @@ OUTPUT_PORTS = (
     _real("tread_ahead_z", "m", "stair sensor: height of the next tread"),
     _real("tread_ahead_x", "m", "stair sensor: start x (riser x) of the next tread"),
     _real("tread_ahead_depth", "m", "stair sensor: depth of the next tread (1000 m = endless flat)"),
+    *vector_ports("u_held", 5, "output", "N.m", "the torque held over the last macro step, as "
+                  "received (for the identifier: the same step as the state outputs, whatever the "
+                  "master's algorithm)"),
     _integer("step_count", "completed steps (touchdowns)"),
     _integer("stairs_ascended", "touchdowns on a higher tread"),
     _integer("stairs_descended", "touchdowns on a lower tread"),
@@ -319,6 +322,8 @@ class Plant(Component):
             if worst_margin >= -1e-9:
                 summary["inside_steps"] += 1
         self._update_outputs()
+        for i in range(5):
+            self.outputs[f"u_held[{i + 1}]"] = u[i]
 
     def _update_outputs(self) -> None:
         snapshot = self.backend.snapshot()

@@ -143,13 +143,10 @@ def test_validate_without_the_module_exits_2(tmp_path, capsys, monkeypatch):
     assert status == 2 and "validation.report" in err and "not available" in err
 
 
-@pytest.mark.parametrize("argv, words", [
-    (["analyze", "poincare", "--config", "c", "--walks", "3", "--json", "f"],
-     "analyze poincare: not implemented yet"),
-])
-def test_later_commands_say_they_are_not_implemented(capsys, argv, words):
-    status, _, err = run_cli(capsys, *argv)
-    assert status == 2 and words in err
+def test_analyze_poincare_with_a_missing_config_names_it(capsys, tmp_path):
+    status, _, err = run_cli(capsys, "analyze", "poincare", "--config", str(tmp_path / "c.toml"),
+                             "--walks", "3", "--json", str(tmp_path / "f.json"))
+    assert status == 2 and "analyze poincare" in err and "c.toml" in err
 
 
 def test_an_unexpected_error_is_one_line(tmp_path, capsys):

@@ -19,7 +19,8 @@ OUTPUTS = (
        "swing_tip_vx", "swing_tip_vz", "hip_x", "hip_z", "com_x", "com_z", "com_vx", "com_vz",
        "stance_cop_x", "stance_fx", "stance_fz", "front_cop_x", "front_fx", "front_fz",
        "zmp_margin", "tread_here_z", "tread_here_end_x", "tread_ahead_z", "tread_ahead_x",
-       "tread_ahead_depth", "step_count", "stairs_ascended", "stairs_descended", "fallen",
+       "tread_ahead_depth"] + [f"u_held[{i}]" for i in range(1, 6)] + [
+       "step_count", "stairs_ascended", "stairs_descended", "fallen",
        "fall_reason"])
 SUMMARY_KEYS = {"fell", "fall_reason", "steps", "stairs_ascended", "stairs_descended", "distance_m",
                 "zmp_inside_fraction", "min_zmp_margin_m", "max_abs_torque_nm", "min_com_vx"}
@@ -189,3 +190,12 @@ def test_summary_has_the_interface_keys_and_the_walk_figures():
     assert summary["max_abs_torque_nm"] == pytest.approx(max(max(abs(v) for v in u) for u in record["u"]))
     assert summary["zmp_inside_fraction"] == 1.0
     pickle.dumps(summary)
+
+
+def test_u_held_is_the_torque_of_the_last_step():
+    plant = make_plant()
+    assert all(plant.get_output(f"u_held[{i}]") == 0.0 for i in range(1, 6))
+    torque = {f"u[{i}]": float(i) for i in range(1, 6)}
+    plant.set_inputs(torque)
+    plant.do_step(0.0, 0.03)
+    assert [plant.get_output(f"u_held[{i}]") for i in range(1, 6)] == [1.0, 2.0, 3.0, 4.0, 5.0]

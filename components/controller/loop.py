@@ -22,9 +22,9 @@ def macro_step_time(k: int, step_ns: int = MACRO_STEP_NS) -> float:
     return k * step_ns / 1_000_000_000
 
 
-def _identifier_inputs(identifier, plant_outputs: dict, command: dict) -> dict:
+def _identifier_inputs(identifier, plant_outputs: dict) -> dict:
     names = [p.name for p in identifier.input_ports()]
-    return {n: (command[n] if n.startswith("u[") else plant_outputs[n]) for n in names}
+    return {n: plant_outputs["u_held" + n[1:] if n.startswith("u[") else n] for n in names}
 
 
 def initialize_loop(plant, controller, identifier=None, start_time: float = 0.0) -> None:
@@ -33,8 +33,7 @@ def initialize_loop(plant, controller, identifier=None, start_time: float = 0.0)
     plant.initialize(start_time)
     measured = plant.get_outputs()
     if identifier is not None:
-        identifier.set_inputs(_identifier_inputs(identifier, measured,
-                                                 {f"u[{i}]": 0.0 for i in range(1, 6)}))
+        identifier.set_inputs(_identifier_inputs(identifier, measured))
         identifier.initialize(start_time)
         controller.set_inputs(_network_of(identifier))
     controller.set_inputs({name: measured[name] for name in CONTROLLER_INPUTS})
@@ -58,7 +57,7 @@ def closed_loop_step(plant, controller, time_s: float, step_s: float = 0.03,
     plant.do_step(time_s, step_s)
     measured = plant.get_outputs()
     if identifier is not None:
-        identifier.set_inputs(_identifier_inputs(identifier, measured, command))
+        identifier.set_inputs(_identifier_inputs(identifier, measured))
         identifier.do_step(time_s, step_s)
         controller.set_inputs(_network_of(identifier))
     controller.set_inputs({name: measured[name] for name in CONTROLLER_INPUTS})
