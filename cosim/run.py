@@ -169,6 +169,7 @@ def run_system(config: "str | Path | Mapping[str, Any] | SystemConfig | System",
             system = load_system(system.config, overrides, stop_time)
     else:
         system = load_system(config, overrides, stop_time)
+    system = with_delay_compensation(system, engine)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     started = datetime.now(timezone.utc)
@@ -186,6 +187,24 @@ def run_system(config: "str | Path | Mapping[str, Any] | SystemConfig | System",
     if result.status == "interrupted":
         raise RunInterrupted(result)
     return result
+
+
+#: components that can predict over their input's delay, and the parameter that says how many steps
+DELAY_COMPENSATING = {"components.controller.nmpc:Controller": "input_delay_steps"}
+
+
+def with_delay_compensation(system: System, engine: str) -> System:
+    """Under Jacobi stepping (algorithm = "jacobi", or the libcosim engine, which is Jacobi) every
+    link is one macro step late; a component of DELAY_COMPENSATING whose config does not set its
+    delay parameter gets 1 (the NMPC then predicts the state over that step: without it the loop
+    falls within 0.2 s). An explicit setting in the config or --set wins."""
+    if engine != "libcosim" and system.algorithm != "jacobi":
+        return system
+    extra = {f"{name}.{DELAY_COMPENSATING[plan.component]}": 1
+             for name, plan in system.instances.items()
+             if plan.component in DELAY_COMPENSATING
+             and DELAY_COMPENSATING[plan.component] not in plan.parameters}
+    return load_system(system.config, extra) if extra else system
 
 
 def _execute(system: System, out: Path, engine: str, progress: bool | None,

@@ -19,6 +19,7 @@ import numpy as np
 from components import rbf
 from components.biped_model import BipedModel, relabel
 from components.component import Component, ComponentError, ComponentStepError, Port, vector_ports
+from components.controller.delay import OneStepPredictor
 from components.controller.lift_off import DoubleSupportState, lift_off_requested
 from components.controller.ocp import (DOUBLE_SUPPORT, LAYOUT, SINGLE_SUPPORT, PhaseOcp,
                                        touchdown_maps)
@@ -385,6 +386,8 @@ class Controller(Component):
 
     def _initialize(self, start_time: float) -> None:
         self.nmpc = Nmpc(self.parameters)
+        self.predictor = OneStepPredictor() if self.parameters.input_delay_steps else None
+        self.sent = False  # a torque has been sent (the one the plant holds over the next step)
         if self.parameters.model == "rbf" and not any(self._network()):
             raise ComponentError(
                 f'{self.name}: model = "rbf" needs the identifier\'s network on the inputs '
@@ -399,10 +402,13 @@ class Controller(Component):
         theta = [self.inputs[f"theta[{i}]"] for i in range(1, 6)]
         theta_dot = [self.inputs[f"theta_dot[{i}]"] for i in range(1, 6)]
         reading = StairReading.from_inputs(self.inputs)
+        phase = int(self.inputs["phase"])
         if self.parameters.model == "rbf":
             self.nmpc.network = self._network()
+        if self.predictor is not None and self.sent:
+            theta, theta_dot, phase, reading = self._predicted(theta, theta_dot, phase, reading)
         try:
-            out = self.nmpc.step(theta, theta_dot, int(self.inputs["phase"]), reading)
+            out = self.nmpc.step(theta, theta_dot, phase, reading)
         except np.linalg.LinAlgError as error:
             raise ComponentStepError(
                 f"{self.name}: the model cannot be evaluated at the measured state theta = "
@@ -416,16 +422,29 @@ class Controller(Component):
         self.outputs["solver_failures"] = int(self.nmpc.failures)
         self.outputs["cost"] = float(out.cost) if np.isfinite(out.cost) else 0.0
         self.outputs["lyapunov_value"] = float(out.lyapunov) if np.isfinite(out.lyapunov) else 0.0
+        self.sent = True
+
+    def _predicted(self, theta, theta_dot, phase, reading):
+        """The state at the start of the interval this step's torque will drive (delay.py)."""
+        self.nmpc.terrain.update(reading)
+        u = [self.outputs[f"u[{i}]"] for i in range(1, 6)]
+        new_theta, new_theta_dot, new_phase, lifted = self.predictor.predict(
+            theta, theta_dot, phase, reading, self.nmpc.terrain, u,
+            self.outputs["lift_off_request"], self.parameters.dt)
+        if lifted:
+            reading = self.nmpc._reading_after_lift_off(np.asarray(theta, float), reading)
+        return new_theta, new_theta_dot, new_phase, reading
 
     def _network(self) -> np.ndarray:
         return np.array([self.inputs[name] for name in _RBF_INPUTS], dtype=float)
 
     def _get_state(self):
-        return self.nmpc.get_state() if self.initialized else None
+        return {"nmpc": self.nmpc.get_state(), "sent": self.sent} if self.initialized else None
 
     def _set_state(self, internal) -> None:
         if internal is not None:
-            self.nmpc.set_state(internal)
+            self.nmpc.set_state(internal["nmpc"])
+            self.sent = internal["sent"]
 
     def summary(self) -> dict:
         if not self.initialized:

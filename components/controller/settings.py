@@ -180,6 +180,12 @@ class NmpcSettings:
                                           "failure", 0.0)
     model: str = parameter_field("exact", "", "predictor: exact (hand-derived dynamics with the "
                                  "model parameters as NLP parameters) or rbf")
+    input_delay_steps: int = parameter_field(
+        0, "1", "macro steps between the measured state and the interval the torque will drive: 0 "
+        "under the Gauss-Seidel master (plant before controller), 1 under a Jacobi master such as "
+        "libcosim (the state is then predicted one step ahead with the nominal model and the torque "
+        "already sent: components/controller/delay.py); `biped-cosim run` sets 1 for Jacobi runs "
+        "unless the config sets it", 0, 1)
 
     def __post_init__(self):
         problems = []
