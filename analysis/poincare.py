@@ -236,8 +236,50 @@ def return_map(loop: ClosedLoop, snapshot: dict, state: np.ndarray,
     return points[0].state
 
 
+def _map_walks(tasks, jobs: int, scheduler: str | None):
+    """The walks' results as they finish: in this process (jobs 1), a local process pool (jobs
+    > 1), or a Dask cluster (`scheduler`: its address, e.g. "tcp://10.0.0.5:8786", or "local"
+    for a LocalCluster of `jobs` workers). Every worker must have this project installed."""
+    if scheduler:
+        try:
+            from dask.distributed import Client, LocalCluster, as_completed
+        except ImportError as error:
+            raise AnalysisError(f"--scheduler {scheduler}: Dask is not installed "
+                                f"(pip install 'dask[distributed]'): {error}") from None
+        cluster = None
+        try:
+            if scheduler == "local":
+                cluster = LocalCluster(n_workers=max(jobs, 1), threads_per_worker=1,
+                                       processes=True, dashboard_address=None)
+                client = Client(cluster)
+            else:
+                client = Client(scheduler, timeout=30)
+        except (OSError, TimeoutError) as error:
+            if cluster is not None:
+                cluster.close()
+            raise AnalysisError(f"--scheduler {scheduler}: cannot reach the Dask scheduler: "
+                                f"{error}") from None
+        try:
+            futures = client.map(_one_walk, tasks, pure=False)
+            for future in as_completed(futures):
+                yield future.result()
+        finally:
+            client.close()
+            if cluster is not None:
+                cluster.close()
+        return
+    if jobs > 1:
+        import multiprocessing
+        with multiprocessing.get_context("spawn").Pool(jobs) as pool:
+            yield from pool.imap_unordered(_one_walk, tasks)
+        return
+    for task in tasks:
+        yield _one_walk(task)
+
+
 def run_poincare(config, walks: int = 50, overrides=(), settings: PoincareSettings | None = None,
-                 jobs: int = 1, progress: Callable[[str], None] | None = None) -> dict:
+                 jobs: int = 1, progress: Callable[[str], None] | None = None,
+                 scheduler: str | None = None) -> dict:
     """The whole analysis; returns the JSON-able result (see docs/analysis.md)."""
     settings = settings or PoincareSettings(walks=walks)
     if settings.walks != walks:
@@ -247,19 +289,11 @@ def run_poincare(config, walks: int = 50, overrides=(), settings: PoincareSettin
     started = time.perf_counter()
     tasks = [(parameters, settings, i) for i in range(settings.walks)]
     results = []
-    if jobs > 1:
-        import multiprocessing
-        with multiprocessing.get_context("spawn").Pool(jobs) as pool:
-            for result in pool.imap(_one_walk, tasks):
-                results.append(result)
-                say(f"walk {len(results)}/{settings.walks}: {len(result['points'])} section "
-                    f"points{', fell' if result['fell'] else ''}")
-    else:
-        for task in tasks:
-            results.append(_one_walk(task))
-            r = results[-1]
-            say(f"walk {len(results)}/{settings.walks}: {len(r['points'])} section points"
-                f"{', fell' if r['fell'] else ''}")
+    for result in _map_walks(tasks, jobs, scheduler):
+        results.append(result)
+        say(f"walk {len(results)}/{settings.walks}: {len(result['points'])} section points"
+            f"{', fell' if result['fell'] else ''}")
+    results.sort(key=lambda r: r["index"])  # the same fixed point whatever order they finished in
     all_points = [(r["index"], j, np.array(p[2])) for r in results for j, p in enumerate(r["points"])]
     summary = {
         "config": str(config), "overrides": list(overrides),

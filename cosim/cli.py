@@ -98,6 +98,10 @@ def build_parser() -> argparse.ArgumentParser:
     poincare.add_argument("--set", dest="overrides", action="append", default=[],
                           metavar="INSTANCE.PARAM=VALUE", help="override a parameter (repeatable)")
     poincare.add_argument("--jobs", type=int, default=1, help="walks run in this many processes")
+    poincare.add_argument("--scheduler", metavar="ADDRESS",
+                          help='run the walks on a Dask cluster: its scheduler address '
+                               '("tcp://host:8786"), or "local" for a local cluster of --jobs '
+                               'workers')
     poincare.add_argument("--delta", type=float, default=0.05,
                           help="central-difference step of the Jacobian (rad, rad/s; paper 0.05)")
     poincare.add_argument("--walk-time", type=float, default=8.0, metavar="S",
@@ -223,7 +227,7 @@ def command_analyze(args) -> int:
         settings = PoincareSettings(walks=args.walks, delta=args.delta, walk_time_s=args.walk_time,
                                     seed=args.seed)
         result = run_poincare(args.config, args.walks, args.overrides, settings, jobs=args.jobs,
-                              progress=print_progress)
+                              progress=print_progress, scheduler=args.scheduler)
     except (AnalysisError, ConfigError) as error:
         raise CliError(f"analyze poincare: {error}") from None
     write_json(result, args.json)

@@ -86,3 +86,16 @@ def test_two_walks_give_a_fixed_point_and_finite_eigenvalues(tmp_path):
     assert all(math.isfinite(e["abs"]) for e in result["eigenvalues"])
     assert result["max_abs_eigenvalue"] == max(e["abs"] for e in result["eigenvalues"])
     json.dumps(result)  # JSON-able as written by the command
+
+
+@pytest.mark.slow
+def test_the_walks_on_a_dask_cluster_give_the_same_fixed_point():
+    pytest.importorskip("dask.distributed")
+    from analysis.poincare import _map_walks, instance_parameters as parameters_of
+
+    settings = PoincareSettings(walks=2, walk_time_s=4.0)
+    tasks = [(parameters_of(CONFIGS / "flat_ground.toml"), settings, i) for i in range(2)]
+    here = sorted(_map_walks(tasks, 1, None), key=lambda r: r["index"])
+    cluster = sorted(_map_walks(tasks, 2, "local"), key=lambda r: r["index"])
+    assert [r["points"] for r in here] == [r["points"] for r in cluster]
+    assert all(r["points"] for r in here)
