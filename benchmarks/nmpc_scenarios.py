@@ -45,7 +45,16 @@ SCENARIOS = {
     # smaller stairs up and down (rise x run 0.4 m, 2 up, a 1 m landing, 2 down)
     "updown10": ({"stairs": _stairs(0.1, 0.4, 2, 2)}, 20.0, 2, 2),
     "updown15": ({"stairs": _stairs(0.15, 0.4, 2, 2)}, 20.0, 2, 2),
+    # robustness (the paper's Section 6): +30 % torso mass and inertia; 100 N m on the torso for
+    # 0.15 s at 2 s; on flat ground (12 s, >= 10 steps) and on the swapped paper stairs
+    "torso_flat": ({"torso_mass_scale": 1.3, "torso_inertia_scale": 1.3}, 12.0, 0, 0),
+    "push_flat": ({"push_torque": 100.0, "push_start": 2.0, "push_duration": 0.15}, 12.0, 0, 0),
+    "torso_stairs": ({"stairs": _stairs(*RISE_RUN_SWAPPED, 3, 3), "torso_mass_scale": 1.3,
+                      "torso_inertia_scale": 1.3}, 20.0, 3, 3),
+    "push_stairs": ({"stairs": _stairs(*RISE_RUN_SWAPPED, 3, 3), "push_torque": 100.0,
+                     "push_start": 2.0, "push_duration": 0.15}, 20.0, 3, 3),
 }
+ROBUSTNESS = ("torso_flat", "push_flat", "torso_stairs", "push_stairs")
 
 
 def random_scenario(seed: int):
@@ -94,10 +103,27 @@ def run_one(args) -> dict:
         and summary["max_abs_torque_nm"] <= 350.0 + 1e-9 and torso <= 3.0 + 1e-9
         and summary["min_com_vx"] >= -1e-9 and summary["stairs_ascended"] >= ups
         and summary["stairs_descended"] >= downs
-        and (ups or downs or summary["steps"] >= 20))
+        and (ups or downs or summary["steps"] >= (10 if name in ROBUSTNESS else 20)))
     if name.startswith("random"):
         summary["stairs"] = plant.terrain_description()
     return summary
+
+
+def markdown_table(results) -> str:
+    """The docs' scenario table."""
+    lines = ["| scenario | result | steps | treads up / down | fell at / why | min CoP margin (m) | "
+             "max abs u (N m) | max abs torso (deg) | min COM vx | solve ms median / p95 | "
+             "failures |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in results:
+        why = f"{r['sim_time_s']:.2f} s: {(r['fall_reason'] or '')[:80]}" if r["fell"] else "-"
+        times = r["nmpc_solve_ms"]
+        lines.append(
+            f"| {r['scenario']} | {'success' if r['success'] else 'FAIL'} | {r['steps']} | "
+            f"{r['stairs_ascended']}/{r['treads_up_needed']}, {r['stairs_descended']}/"
+            f"{r['treads_down_needed']} | {why} | {r['min_zmp_margin_m']:+.3f} | "
+            f"{r['max_abs_torque_nm']:.0f} | {r['max_torso_deg']:.2f} | {r['min_com_vx']:+.2f} | "
+            f"{times['median']:.1f} / {times['p95']:.1f} | {r['solver_failures']} |")
+    return "\n".join(lines)
 
 
 def _parse_value(text: str):
@@ -115,6 +141,7 @@ def main(argv=None) -> int:
     parser.add_argument("--seeds", type=int, default=10, help="random-stairs seeds")
     parser.add_argument("--jobs", type=int, default=2)
     parser.add_argument("--json", default="", help="write every figure to this file")
+    parser.add_argument("--markdown", action="store_true", help="also print a markdown table")
     args = parser.parse_args(argv)
     controller_params = {}
     for item in args.set:
@@ -138,6 +165,8 @@ def main(argv=None) -> int:
               f"vx_min={r['min_com_vx']:+.2f} ms={times['median']:.1f}/{times['p95']:.1f} "
               f"fail={r['solver_failures']} {(r['fall_reason'] or '')[:90]}")
     print(f"success {sum(r['success'] for r in results)}/{len(results)}")
+    if args.markdown:
+        print(markdown_table(results))
     if args.json:
         Path(args.json).write_text(json.dumps({"controller": controller_params,
                                                "results": results}, indent=1))
