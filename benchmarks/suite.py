@@ -481,24 +481,28 @@ def bench_nmpc(size: dict, say: Callable[[str], None]) -> dict:
     from components.controller.settings import SOLVERS
     from cosim import load_system
 
+    # every solver with the exact model, and the default solver with the RBF predictor
+    variants = {solver: {"controller.solver": solver} for solver in SOLVERS}
+    variants["sqp, model=rbf"] = {"controller.solver": "sqp", "controller.model": "rbf"}
+
     base = load_system(NMPC_CONFIG)
     stop_time = round(size["steps"] * base.step_ticks / 1e9, 9)
     default_solver = base.instances["controller"].all_parameters["solver"]
-    solve = {solver: [] for solver in SOLVERS}
-    do_step = {solver: [] for solver in SOLVERS}
-    runs = {solver: [] for solver in SOLVERS}
+    solve = {name: [] for name in variants}
+    do_step = {name: [] for name in variants}
+    runs = {name: [] for name in variants}
     for repeat in range(size["repeats"]):
         loops = {}
-        for solver in SOLVERS:
+        for solver, overrides in variants.items():
             try:
-                system = load_system(NMPC_CONFIG, {"controller.solver": solver}, stop_time)
+                system = load_system(NMPC_CONFIG, overrides, stop_time)
                 loops[solver] = _ClosedLoop(system)
             except Exception as error:  # noqa: BLE001 - recorded; the other solvers go on
                 runs[solver].append({"error": f"{type(error).__name__}: {error}", "steps": 0})
                 solve[solver].append([])  # keeps repeat r at index r for the paired ratios
                 do_step[solver].append([])
         # lockstep: macro step k of every solver's loop before step k + 1, order alternated
-        order = [solver for solver in SOLVERS if solver in loops]
+        order = [name for name in variants if name in loops]
         k = 0
         while not all(loop.done for loop in loops.values()):
             for solver in (order if k % 2 == 0 else order[::-1]):
@@ -516,11 +520,12 @@ def bench_nmpc(size: dict, say: Callable[[str], None]) -> dict:
             f"{s} {statistics.median(loop.solve_ms):.1f} ms" if loop.solve_ms else f"{s} -"
             for s, loop in loops.items())))
     figures = {}
-    for solver in SOLVERS:
+    for solver, overrides in variants.items():
         solve_figures = summarize(solve[solver], "ms", "one control step (solve_time_ms output)")
         errors = [r["error"] for r in runs[solver] if r.get("error")]
         figures[solver] = {
-            "measures": f"Controller(solver={solver!r}) in closed loop with the plant",
+            "measures": f"Controller({', '.join(f'{k.split('.')[1]}={v!r}' for k, v in overrides.items())}) in "
+                        "closed loop with the plant",
             **solve_figures,
             "do_step_ms": summarize(do_step[solver], "ms", "one Controller.do_step (wall)"),
             # the controller's own work around the solve (parameters, plan, fallback logic)
@@ -531,7 +536,8 @@ def bench_nmpc(size: dict, say: Callable[[str], None]) -> dict:
             "runs": runs[solver],
             "errors": errors,
         }
-    pairs = [(a, b) for i, b in enumerate(SOLVERS) for a in SOLVERS[i + 1:]]
+    names = list(variants)
+    pairs = [(a, b) for i, b in enumerate(names) for a in names[i + 1:]]
     return {
         "measures": "the NMPC Controller's solve time per 30 ms control step (its solve_time_ms "
                     "output, as summary.json's nmpc_solve_ms) and the wall time of its do_step, "
@@ -544,6 +550,7 @@ def bench_nmpc(size: dict, say: Callable[[str], None]) -> dict:
                   "replays identical ones)",
         "settings": {**size, "config": str(NMPC_CONFIG.relative_to(ROOT)),
                      "stop_time_s": stop_time, "solvers": list(SOLVERS),
+                     "variants": {name: dict(o) for name, o in variants.items()},
                      "config_solver": default_solver},
         "variants": figures,
         "ratios": ratios(figures, pairs),
