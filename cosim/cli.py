@@ -8,6 +8,7 @@
     biped-cosim fmus build --out DIR [--component NAME]... build FMI 2.0 FMUs (docs/fmus.md)
     biped-cosim analyze poincare --config C --walks N --json FILE [--set I.P=V] [--jobs J]
     biped-cosim analyze lyapunov --run DIR [--json FILE]
+    biped-cosim replay DIR [--html FILE]
     biped-cosim bench --json FILE [--quick] [--only NAME...] the benchmark suite (docs/benchmarks.md)
 
 Exit status: 0 completed or stopped by a stop condition, 1 the run failed (an error inside a
@@ -88,6 +89,11 @@ def build_parser() -> argparse.ArgumentParser:
                        help="a component to build: Plant, Controller, Identifier, ReferenceWalker, Oscillator, "
                             "PDController, Counter, Relay, or any \"module:Class\"; repeatable "
                             "(default: all of those names)")
+
+    replay = commands.add_parser(
+        "replay", help="a Meshcat (3-D, in a browser) replay of a biped run: DIR/replay.html")
+    replay.add_argument("run", metavar="DIR", help="a run directory of `biped-cosim run`")
+    replay.add_argument("--html", metavar="FILE", help="where to write it (default DIR/replay.html)")
 
     analyze = commands.add_parser("analyze", help="analyses of walks")
     analyses = analyze.add_subparsers(dest="analysis", metavar="ANALYSIS", required=True)
@@ -207,6 +213,16 @@ def command_validate(args) -> int:
     return status if isinstance(status, int) else EXIT_FAILED
 
 
+def command_replay(args) -> int:
+    from cosim.replay import ReplayError, write_replay
+    try:
+        path = write_replay(args.run, args.html)
+    except ReplayError as error:
+        raise CliError(f"replay: {error}") from None
+    print(f"replay written to {path} (open it in a browser)")
+    return EXIT_OK
+
+
 def command_analyze(args) -> int:
     """`analyze poincare` (analysis/poincare.py) or `analyze lyapunov` (analysis/lyapunov.py)."""
     if args.analysis == "lyapunov":
@@ -303,6 +319,7 @@ COMMANDS = {
     "validate": command_validate,
     "fmus": command_fmus,
     "analyze": command_analyze,
+    "replay": command_replay,
     "bench": command_bench,
 }
 

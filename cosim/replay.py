@@ -1,0 +1,116 @@
+"""A Meshcat replay of a biped run: `biped-cosim replay DIR` writes DIR/replay.html.
+
+Reads DIR/results.csv (the plant's angles and stance ankle per macro step) and DIR/run.json (the
+plant's parameters, for the terrain), draws the five links, both feet and the stairs with Drake's
+Meshcat and records one frame per macro step; the page is Meshcat's static HTML (open it in a
+browser: play, pause, scrub, rotate). The sagittal plane is Meshcat's x-z plane (y = 0).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+LINKS = (("stance_shank", "stance_ankle", "knee_stance"), ("stance_thigh", "knee_stance", "hip"),
+         ("torso", "hip", "head"), ("swing_thigh", "hip", "knee_swing"),
+         ("swing_shank", "knee_swing", "ankle_swing"))
+COLUMNS = tuple(f"plant.theta[{i}]" for i in range(1, 6)) + ("plant.stance_tip_x",
+                                                             "plant.stance_tip_z")
+
+
+class ReplayError(ValueError):
+    """The run directory cannot be replayed (the message names the file and what is missing)."""
+
+
+def _read(run_dir: Path):
+    results, run = run_dir / "results.csv", run_dir / "run.json"
+    for path in (results, run):
+        if not path.is_file():
+            raise ReplayError(f"{path}: no such file (a run directory of `biped-cosim run`)")
+    description = json.loads(run.read_text())
+    plant = description.get("instances", {}).get("plant")
+    if plant is None or not str(plant.get("component", "")).endswith("components.plant:Plant"):
+        raise ReplayError(f"{run}: no instance \"plant\" of components.plant:Plant to replay")
+    with open(results, newline="") as handle:
+        reader = csv.DictReader(handle)
+        missing = [c for c in COLUMNS if c not in (reader.fieldnames or [])]
+        if missing:
+            raise ReplayError(f"{results}: column(s) {', '.join(missing)} not recorded")
+        rows = [(float(r["time"]), [float(r[c]) for c in COLUMNS]) for r in reader]
+    if not rows:
+        raise ReplayError(f"{results}: no rows")
+    return rows, plant["parameters"]
+
+
+def _segment_pose(a, b):
+    from pydrake.math import RigidTransform, RotationMatrix
+
+    dx, dz = b[0] - a[0], b[1] - a[1]
+    rotation = RotationMatrix.MakeYRotation(math.atan2(dx, dz))
+    middle = [(a[0] + b[0]) / 2.0, 0.0, (a[1] + b[1]) / 2.0]
+    return RigidTransform(rotation, middle), math.hypot(dx, dz)
+
+
+def write_replay(run_dir: str | Path, html: str | Path | None = None, meshcat=None) -> Path:
+    """Record the run into a Meshcat animation and write its static HTML; returns the path."""
+    from pydrake.geometry import Box, Cylinder, Meshcat, Rgba
+    from pydrake.math import RigidTransform
+
+    from components.biped_model import BipedModel
+    from components.plant import Plant
+
+    run_dir = Path(run_dir)
+    rows, parameters = _read(run_dir)
+    plant = Plant("plant")
+    plant.set_parameters({k: v for k, v in parameters.items()})
+    terrain = plant.parameters.terrain()
+    model = BipedModel(plant.parameters.true_robot())
+    foot = plant.parameters.true_robot().foot_length_m
+    meshcat = meshcat or Meshcat()
+    meshcat.Delete()
+    meshcat.SetProperty("/Background", "visible", False)
+    colours = {"stance": Rgba(0.15, 0.35, 0.8, 1.0), "swing": Rgba(0.85, 0.35, 0.15, 1.0),
+               "torso": Rgba(0.3, 0.3, 0.3, 1.0), "ground": Rgba(0.75, 0.72, 0.65, 1.0)}
+    # stairs: a box under every tread, from below the lowest tread
+    xs = [x for _, values in rows for x in (values[5] - 1.0, values[5] + 2.0)]
+    lo, hi = min(xs), max(xs)
+    bottom = min(t.z for t in terrain.treads) - 0.1
+    for i, tread in enumerate(terrain.treads):
+        a, b = max(tread.x_start, lo), min(tread.x_end, hi)
+        if b <= a:
+            continue
+        meshcat.SetObject(f"/terrain/tread{i}", Box(b - a, 0.6, tread.z - bottom), colours["ground"])
+        meshcat.SetTransform(f"/terrain/tread{i}",
+                             RigidTransform([(a + b) / 2.0, 0.0, (tread.z + bottom) / 2.0]))
+    first = {n: np.asarray(p) for n, p in model.points(np.array(rows[0][1][:5])).items()}
+    first["stance_ankle"] = np.zeros(2)
+    for name, start, end in LINKS:  # rigid links: each cylinder has its link's length
+        colour = colours["torso"] if name == "torso" else colours[name.split("_")[0]]
+        length = float(np.linalg.norm(first[end] - first[start]))
+        meshcat.SetObject(f"/biped/{name}", Cylinder(0.02, length), colour)
+    meshcat.SetObject("/biped/stance_foot", Box(foot, 0.08, 0.02), colours["stance"])
+    meshcat.SetObject("/biped/swing_foot", Box(foot, 0.08, 0.02), colours["swing"])
+    step = rows[1][0] - rows[0][0] if len(rows) > 1 else 0.03
+    meshcat.StartRecording(frames_per_second=1.0 / step, set_visualizations_while_recording=False)
+    from pydrake.math import RigidTransform as Pose
+    for time, values in rows:
+        theta = np.array(values[:5])
+        origin = np.array(values[5:7])
+        points = {name: origin + np.asarray(p) for name, p in model.points(theta).items()}
+        points["stance_ankle"] = origin
+        for name, start, end in LINKS:
+            pose, _ = _segment_pose(points[start], points[end])
+            meshcat.SetTransform(f"/biped/{name}", pose, time)
+        for name, ankle in (("stance_foot", points["stance_ankle"]),
+                            ("swing_foot", points["ankle_swing"])):
+            meshcat.SetTransform(f"/biped/{name}", Pose([ankle[0] + foot / 2.0, 0.0, ankle[1] + 0.01]),
+                                 time)
+    meshcat.StopRecording()
+    meshcat.PublishRecording()
+    path = Path(html) if html else run_dir / "replay.html"
+    path.write_text(meshcat.StaticHtml())
+    return path
