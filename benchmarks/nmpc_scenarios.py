@@ -45,6 +45,10 @@ SCENARIOS = {
     # smaller stairs up and down (rise x run 0.4 m, 2 up, a 1 m landing, 2 down)
     "updown10": ({"stairs": _stairs(0.1, 0.4, 2, 2)}, 20.0, 2, 2),
     "updown15": ({"stairs": _stairs(0.15, 0.4, 2, 2)}, 20.0, 2, 2),
+    # descending only, from the level approach (quick iterations on the step down)
+    "down10": ({"stairs": _stairs(0.1, 0.4, 0, 2, landing=0)}, 12.0, 0, 2),
+    "down15": ({"stairs": _stairs(0.15, 0.4, 0, 2, landing=0)}, 12.0, 0, 2),
+    "down20": ({"stairs": _stairs(*RISE_RUN_SWAPPED, 0, 3, landing=0)}, 14.0, 0, 3),
 }
 
 

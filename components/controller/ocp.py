@@ -51,6 +51,11 @@ TERRAIN_NAMES = (
     "lift_flag",  # 1: the swing foot rests on its tread now (it may not be pressed into it)
     "td_enable",  # 1: the touchdown-compatibility rows are on (smoothly, as the heel nears its tread)
     "beta_min",  # beta_min of (12) for this step (descending_beta_min while aiming at a lower tread)
+    "x_switch",  # where the lift and landing halves of (12)-(13) switch (0: the stance ankle x_b)
+    "swing_v_floor",  # (12) uses max(v_COM, this) while the heel is behind the destination's edge
+    "hip_target", "w_hip_sqrt",  # descending: sqrt of the weight pulling the hip down to hip_target
+    "target_min",  # the foothold target is at least this (relative x; -10: no bound)
+    "swing_room",  # descending: (12)'s lower bound fades over this distance before the window's end
 )
 
 
@@ -181,7 +186,7 @@ class SwingGeometry:
         r = (y_e - y0)/(H_m - y0) is clipped smoothly to [0, 1] (the horizontal envelope stays
         fully open above H_m instead of closing again); below y0 all are 0.
         """
-        switch = logistic(x_e, self.settings.switch_width_m)
+        switch = logistic(x_e - terrain.get("x_switch", 0.0), self.settings.switch_width_m)
         y0 = terrain["y_start"] + (terrain["dest_z"] - terrain["y_start"]) * switch
         ratio = (y_e - y0) / ca.fmax(terrain["h_apex"] - y0, 1e-3)
         low = smooth_max(ratio, 0.0, 0.05)
@@ -208,8 +213,18 @@ class SwingGeometry:
         xdot, ydot = swing_velocity[0], swing_velocity[1]
         s12, s_lift, s_land, switch, cap = self.envelope_height(y_e, x_e, terrain)
         beta_min = terrain.get("beta_min", st.beta_min)
-        horizontal_low = xdot - beta_min * com_vx * s12
-        horizontal_high = st.beta_max * com_vx * s12 - xdot
+        # descending: (12) may scale with max(v_COM, a speed floor) instead of v_COM, so that a COM
+        # held back does not freeze the foot (swing_v_floor = 0: the paper's (12))
+        floor = terrain.get("swing_v_floor", 0.0)
+        speed = com_vx + ca.sign(floor) * smooth_max(floor - com_vx, 0.0, 0.01)
+        room = terrain.get("swing_room", 0.0)
+        if "swing_room" in terrain:  # descending: no forward push past the lower tread's window
+            window_end = terrain["dest_hi"] - self.foot_length - 2 * st.edge_margin_m
+            fade = smooth_min(smooth_max((window_end - x_e) / ca.fmax(room, 1e-3), 0.0, 0.05),
+                              1.0, 0.05)
+            beta_min = beta_min * ca.if_else(room > 0.0, fade, 1.0)
+        horizontal_low = xdot - beta_min * speed * s12
+        horizontal_high = st.beta_max * speed * s12 - xdot
         # sin(pi |dx|) * sign as sin(pi dx): behind (dx < 0) the bound is +delta |sin|, ahead -delta |sin|
         bound = -st.delta * ca.sin(np.pi * x_e) * s_land
         relax = 3.0  # m/s: switches a half off
@@ -501,6 +516,9 @@ class PhaseOcp:
             factor = st.terminal_weight_factor if k == N else 1.0
             progress.append(ca.sqrt(par["w_v"] * factor) * (com_vx - par["v_ref"]))
             if not double:
+                # descending: the hip down towards its target (weight 0 otherwise and in the paper)
+                progress.append(par["w_hip_sqrt"] * smooth_max(hip[1] - par["hip_target"], 0.0,
+                                                                   st.smoothing_m))
                 ahead, height = self.foothold_error(q[k], v[k], p, terrain)
                 if k == N:  # the heel should be at (or ahead of) its target at the horizon's end
                     progress.append(ca.sqrt(par["w_f"]) * smooth_max(-ahead, 0.0, st.smoothing_m))
@@ -618,6 +636,9 @@ class PhaseOcp:
         com_v = self.model.com_jacobian(q, p) @ v
         omega = ca.sqrt(p[20] / ca.fmax(com[1], 0.3))
         target = com[0] + com_v[0] / omega + terrain["xi_offset"]
+        if "target_min" in terrain:  # before a step down: the last stance foot up to the nose
+            target = ca.if_else(terrain["target_min"] > -5.0,
+                                smooth_max(target, terrain["target_min"], eps), target)
         low = terrain["dest_lo"] + 2 * self.settings.edge_margin_m
         high = terrain["dest_hi"] - self.foot_length - 2 * self.settings.edge_margin_m
         target = smooth_min(smooth_max(target, low, eps), ca.fmax(high, low), eps)

@@ -132,6 +132,34 @@ class NmpcSettings:
         False, "", "when the tread ahead is lower and the foothold target is beyond the stance "
         "tread's landing window, aim at the lower tread instead of a short step to the window's "
         "end (false: the nearest window, as on the level)")
+    descending_switch_at_nose: bool = parameter_field(
+        True, "", "while the destination tread is lower, the lift and landing halves of (12)-(13) "
+        "(and y0) switch where the heel passes the destination's near edge (the nose) by "
+        "edge_margin_m, instead of at the stance ankle x_b (the paper's; false): over the stance "
+        "tread the foot may still rise to clear the nose")
+    descending_swing_speed_mps: float = parameter_field(
+        0.1, "m/s", "while the destination tread is lower, (12) scales with max(v_COM, this) "
+        "instead of v_COM, so holding the COM back does not freeze the swing foot at the nose "
+        "(both bounds of (12) are 0 at v_COM = 0); 0 is the paper's (12)", 0.0, 2.0)
+    descending_hip_height_m: float = parameter_field(
+        0.95, "m", "while the swing foot aims at a lower tread, the hip is pulled (weight "
+        "descending_hip_weight) down to this height above the destination tread, so the swing leg "
+        "can reach it (the stance knee must flex during the swing; the 0.15 s horizon does not see "
+        "it); kept above single_support_hip_floor_m + 2 cm", 0.0, 1.1)
+    descending_hip_weight: float = parameter_field(
+        0.0, "1/m^2", "weight of the squared excess of the hip over its descending target at every "
+        "node of single support (the paper: 0, no such term)", 0.0)
+    descending_last_step_max_m: float = parameter_field(
+        0.0, "m", "when the tread ahead is lower and the swing foot aims at the stance tread, its "
+        "foothold target is moved to the end of the stance tread's landing window (the new stance "
+        "toe 2 edge margins behind the nose) if that is at most this far ahead of the stance heel, "
+        "so the last stance foot before a step down leaves the COM room; 0: off (the capture point, "
+        "as on the level)", 0.0, 1.0)
+    descending_swing_room_m: float = parameter_field(
+        0.1, "m", "while the destination tread is lower, (12)'s lower bound on the foot's forward "
+        "speed fades out linearly over the last this-many metres before the far end of the "
+        "destination's landing window (the foot must not be driven past the lower tread); 0: the "
+        "paper's (12)", 0.0, 1.0)
     foothold_weight: float = parameter_field(
         1.0e4, "1/m^2", "weight of the swing heel's distance to its foothold target at the last node "
         "(target: the COM's capture point + foothold_offset_m, on the sensed destination tread); "

@@ -170,7 +170,23 @@ class TerrainView:
             # (12)'s lower bound on the foot's forward speed: while aiming at a lower tread it may
             # be relaxed, so the foot can come down over the tread instead of overshooting it
             "beta_min": st.descending_beta_min if dest[0] < -1e-3 else st.beta_min,
+            # descending: the halves of (12)-(13) switch once the heel is past the nose, and (12)
+            # is not tied to v_COM behind it (docs/nmpc.md, descending)
+            "x_switch": (dest[1] + st.edge_margin_m
+                         if dest[0] < -1e-3 and st.descending_switch_at_nose else 0.0),
+            "swing_v_floor": st.descending_swing_speed_mps if dest[0] < -1e-3 else 0.0,
+            "hip_target": max(dest[0] + st.descending_hip_height_m,
+                              st.single_support_hip_floor_m + 0.02),
+            "w_hip_sqrt": (float(np.sqrt(st.descending_hip_weight))
+                           if dest[0] < -1e-3 and front_ankle_z is None else 0.0),
+            "target_min": -FAR,
+            "swing_room": st.descending_swing_room_m if dest[0] < -1e-3 else 0.0,
         }
+        window_end = here_end - self.foot_length - 2 * st.edge_margin_m
+        if (same_tread and front_ankle_z is None and z_ahead < -1e-3
+                and 0.0 < window_end <= st.descending_last_step_max_m):
+            # before a step down: the last stance foot with its toe near the nose
+            values["target_min"] = window_end
         for i, (z, lo, hi) in enumerate(obstacles, start=1):
             values.update({f"obs{i}_z": z, f"obs{i}_lo": lo, f"obs{i}_hi": hi})
         return values
