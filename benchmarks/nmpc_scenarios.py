@@ -49,6 +49,10 @@ SCENARIOS = {
     "down10": ({"stairs": _stairs(0.1, 0.4, 0, 2, landing=0)}, 12.0, 0, 2),
     "down15": ({"stairs": _stairs(0.15, 0.4, 0, 2, landing=0)}, 12.0, 0, 2),
     "down20": ({"stairs": _stairs(*RISE_RUN_SWAPPED, 0, 3, landing=0)}, 14.0, 0, 3),
+    # random descending-only stairs (the random scenarios' rise and run ranges, 5 steps down)
+    **{f"randdown{seed}": ({"random_stairs_seed": seed, "random_stairs_up": 0, "random_stairs_down": 5,
+                            "random_rise_min": 0.05, "random_rise_max": 0.30, "random_run_min": 0.25,
+                            "random_run_max": 0.45}, 16.0, 0, 5) for seed in range(5)},
 }
 
 

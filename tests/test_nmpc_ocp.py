@@ -207,3 +207,43 @@ def test_descending_velocity_reference():
     assert P[v_ref][0] == pytest.approx(nmpc.settings.descending_velocity_factor
                                         * nmpc.settings.com_velocity_reference_mps)
     assert nmpc.settings.descending_velocity_factor < 1.0
+
+
+def test_descending_swing_rule():
+    """Descending (docs/nmpc.md 4b): the halves of (12)-(13) switch at the nose, not at the stance
+    ankle; (12) scales with max(v_COM, swing_v_floor) (the paper's (12) pins the foot at v_COM = 0);
+    its lower bound fades out before the far end of the lower tread's window. The terrain view
+    sets these only while the destination is lower."""
+    settings = NmpcSettings()
+    view = TerrainView(settings)
+    reading = StairReading(0.0, 0.6, 0.6, 0.3, 0.4, 0.3, 0.35)
+    view.update(reading)
+    down = view.parameters(reading, 0.6, 1.0, None, "ahead")
+    level = view.parameters(reading, 0.6, 1.0, None, "here")
+    assert down["x_switch"] == pytest.approx(0.3 + settings.edge_margin_m)
+    assert down["swing_v_floor"] == settings.descending_swing_speed_mps > 0.0
+    assert down["swing_room"] == settings.descending_swing_room_m > 0.0
+    assert level["x_switch"] == level["swing_v_floor"] == level["swing_room"] == 0.0
+    geometry = SwingGeometry(settings, 0.2)
+    terrain = {"y_start": 0.0, "dest_z": -0.2, "h_apex": 0.06, "dest_lo": 0.3, "dest_hi": 0.65,
+               "beta_min": 4.0}
+    rows = lambda ankle, velocity, vx, extra: np.array(geometry.velocity_envelopes(
+        ca.DM(ankle), ca.DM(velocity), vx, {**terrain, **extra})).ravel()
+    # over the stance tread, ahead of the stance ankle, rising: the paper's switch (at x_b) forbids
+    # it (landing half), the switch at the nose allows it (the foot may still clear the nose)
+    assert rows((0.15, 0.03), (1.0, 0.3), 0.2, {"x_switch": 0.0})[3] < 0.0
+    assert rows((0.15, 0.03), (1.0, 0.3), 0.2, {"x_switch": 0.32})[3] > 0.0
+    # COM at rest: the paper's (12) admits only a foot at rest; with the floor it must move on
+    paper = rows((0.15, 0.03), (0.0, 0.0), 0.0, {"x_switch": 0.32})
+    assert abs(paper[0]) < 1e-9 and abs(paper[1]) < 1e-9
+    floor = {"x_switch": 0.32, "swing_v_floor": 0.1}
+    assert rows((0.15, 0.03), (0.0, 0.0), 0.0, floor)[0] < 0.0
+    assert rows((0.15, 0.03), (0.6, 0.0), 0.0, floor)[:2].min() > 0.0
+    # near the far end of the window (heel 0.66 = 0.9 - 0.2 - 2 margins) the forward push fades
+    room = {**floor, "swing_room": 0.1, "dest_hi": 0.9}
+    far = {**floor, "dest_hi": 0.9}
+    for heel, kept in ((0.40, 0.99), (0.65, 0.3)):
+        pushed = rows((heel, -0.1), (0.0, -0.5), 0.3, far)[0]
+        faded = rows((heel, -0.1), (0.0, -0.5), 0.3, room)[0]
+        assert pushed < 0.0
+        assert (faded > kept * pushed) if kept < 0.9 else (faded < kept * pushed)

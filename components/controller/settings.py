@@ -138,7 +138,7 @@ class NmpcSettings:
         "edge_margin_m, instead of at the stance ankle x_b (the paper's; false): over the stance "
         "tread the foot may still rise to clear the nose")
     descending_swing_speed_mps: float = parameter_field(
-        0.1, "m/s", "while the destination tread is lower, (12) scales with max(v_COM, this) "
+        0.15, "m/s", "while the destination tread is lower, (12) scales with max(v_COM, this) "
         "instead of v_COM, so holding the COM back does not freeze the swing foot at the nose "
         "(both bounds of (12) are 0 at v_COM = 0); 0 is the paper's (12)", 0.0, 2.0)
     descending_hip_height_m: float = parameter_field(
