@@ -52,7 +52,7 @@ TERRAIN_NAMES = (
     "td_enable",  # 1: the touchdown-compatibility rows are on (smoothly, as the heel nears its tread)
     "beta_min",  # beta_min of (12) for this step (descending_beta_min while aiming at a lower tread)
     "x_switch",  # where the lift and landing halves of (12)-(13) switch (0: the stance ankle x_b)
-    "swing_v_floor",  # (12) uses max(v_COM, this) while the heel is behind the destination's edge
+    "swing_v_floor",  # (12) uses max(v_COM, this) (descending; 0: the paper's (12))
     "hip_target", "w_hip_sqrt",  # descending: sqrt of the weight pulling the hip down to hip_target
     "target_min",  # the foothold target is at least this (relative x; -10: no bound)
     "swing_room",  # descending: (12)'s lower bound fades over this distance before the window's end

@@ -170,8 +170,8 @@ class TerrainView:
             # (12)'s lower bound on the foot's forward speed: while aiming at a lower tread it may
             # be relaxed, so the foot can come down over the tread instead of overshooting it
             "beta_min": st.descending_beta_min if dest[0] < -1e-3 else st.beta_min,
-            # descending: the halves of (12)-(13) switch once the heel is past the nose, and (12)
-            # is not tied to v_COM behind it (docs/nmpc.md, descending)
+            # descending: the halves of (12)-(13) switch once the heel is past the nose, (12) scales
+            # with max(v_COM, a floor) and its push fades before the window's end (docs/nmpc.md 4b)
             "x_switch": (dest[1] + st.edge_margin_m
                          if dest[0] < -1e-3 and st.descending_switch_at_nose else 0.0),
             "swing_v_floor": st.descending_swing_speed_mps if dest[0] < -1e-3 else 0.0,
