@@ -111,8 +111,8 @@ def run_one(args) -> dict:
         and summary["max_abs_torque_nm"] <= 350.0 + 1e-9 and torso <= 3.0 + 1e-9
         and summary["min_com_vx"] >= -1e-9 and summary["stairs_ascended"] >= ups
         and summary["stairs_descended"] >= downs
-        and (ups or downs or summary["steps"] >= (10 if name in ROBUSTNESS else 20)))
-    if name.startswith("random"):
+        and (ups or downs or summary["steps"] >= (10 if name.split("@")[0] in ROBUSTNESS else 20)))
+    if name.startswith(("random", "randdown")):
         summary["stairs"] = plant.terrain_description()
     return summary
 
@@ -150,6 +150,9 @@ def main(argv=None) -> int:
     parser.add_argument("--jobs", type=int, default=2)
     parser.add_argument("--json", default="", help="write every figure to this file")
     parser.add_argument("--markdown", action="store_true", help="also print a markdown table")
+    parser.add_argument("--start-offsets", default="", metavar="X,X,...",
+                        help="run every scenario with each of these first-riser positions (m; the "
+                             "configs' is 0.8)")
     args = parser.parse_args(argv)
     controller_params = {}
     for item in args.set:
@@ -161,6 +164,12 @@ def main(argv=None) -> int:
     if args.only:
         wanted = set(args.only.split(","))
         jobs = [j for j in jobs if j[0] in wanted]
+    if args.start_offsets:
+        # the same stairs from other first-riser positions: the walks are sensitive at rounding
+        # level, so one run per scenario is weak evidence; offsets give a success count
+        offsets = [float(v) for v in args.start_offsets.split(",")]
+        jobs = [(f"{name}@{x:g}", {**plant, "stairs_start_x": x}, *rest)
+                for name, plant, *rest in jobs for x in offsets]
     with multiprocessing.get_context("spawn").Pool(args.jobs) as pool:
         results = pool.map(run_one, jobs, chunksize=1)
     for r in results:
