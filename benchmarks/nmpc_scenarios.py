@@ -168,8 +168,11 @@ def main(argv=None) -> int:
         # the same stairs from other first-riser positions: the walks are sensitive at rounding
         # level, so one run per scenario is weak evidence; offsets give a success count
         offsets = [float(v) for v in args.start_offsets.split(",")]
-        jobs = [(f"{name}@{x:g}", {**plant, "stairs_start_x": x}, *rest)
-                for name, plant, *rest in jobs for x in offsets]
+        def has_stairs(plant):
+            return bool(plant.get("stairs")) or "random_stairs_seed" in plant
+        jobs = [job for name, plant, *rest in jobs for job in (
+            [(f"{name}@{x:g}", {**plant, "stairs_start_x": x}, *rest) for x in offsets]
+            if has_stairs(plant) else [(name, plant, *rest)])]
     with multiprocessing.get_context("spawn").Pool(args.jobs) as pool:
         results = pool.map(run_one, jobs, chunksize=1)
     for r in results:
