@@ -56,20 +56,27 @@ def _segment_pose(a, b):
 
 
 def write_replay(run_dir: str | Path, html: str | Path | None = None, meshcat=None) -> Path:
-    """Record the run into a Meshcat animation and write its static HTML; returns the path."""
-    from pydrake.geometry import Box, Cylinder, Meshcat, Rgba
-    from pydrake.math import RigidTransform
-
-    from components.biped_model import BipedModel
+    """Record a run directory into a Meshcat animation and write its static HTML; returns the path."""
     from components.plant import Plant
 
     run_dir = Path(run_dir)
     rows, parameters = _read(run_dir)
     plant = Plant("plant")
     plant.set_parameters({k: v for k, v in parameters.items()})
-    terrain = plant.parameters.terrain()
-    model = BipedModel(plant.parameters.true_robot())
-    foot = plant.parameters.true_robot().foot_length_m
+    path = Path(html) if html else run_dir / "replay.html"
+    return write_replay_rows(rows, plant.parameters.terrain(), plant.parameters.true_robot(), path,
+                             meshcat)
+
+
+def write_replay_rows(rows, terrain, robot, html: str | Path, meshcat=None) -> Path:
+    """rows: [(time s, [theta1..theta5, stance_ankle_x, stance_ankle_z])]; writes `html`."""
+    from pydrake.geometry import Box, Cylinder, Meshcat, Rgba
+    from pydrake.math import RigidTransform
+
+    from components.biped_model import BipedModel
+
+    model = BipedModel(robot)
+    foot = robot.foot_length_m
     meshcat = meshcat or Meshcat()
     meshcat.Delete()
     meshcat.SetProperty("/Background", "visible", False)
@@ -111,6 +118,7 @@ def write_replay(run_dir: str | Path, html: str | Path | None = None, meshcat=No
                                  time)
     meshcat.StopRecording()
     meshcat.PublishRecording()
-    path = Path(html) if html else run_dir / "replay.html"
+    path = Path(html)
+    path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(meshcat.StaticHtml())
     return path

@@ -166,10 +166,17 @@ class DrakeHybridBiped(LeafSystem):
         keeps biped.sdf's (Table 1). The geometry (lengths, COM positions) is always the file's.
     gravity_mps2:
         Magnitude of gravity (m/s^2), along -z.
+    macro_step_s, latch_delay_s:
+        For a Diagram with a sampled controller (drake_ref/closed_loop.py): also latch the joint
+        torques and apply a requested lift-off periodically, every `macro_step_s` from
+        `latch_delay_s` on (the controller's discrete update at the same instant runs after the
+        unrestricted updates, hence the small delay). None (default): only at initialization, as
+        the Plant component's backend drives it (one Simulator.Initialize per macro step).
     """
 
     def __init__(self, terrain: Terrain | None = None, checks: CheckSettings | None = None,
-                 link_masses_kg=None, link_inertias_kgm2=None, gravity_mps2: float = 9.81):
+                 link_masses_kg=None, link_inertias_kgm2=None, gravity_mps2: float = 9.81,
+                 macro_step_s: float | None = None, latch_delay_s: float = 1e-9):
         super().__init__()
         self.terrain = terrain if terrain is not None else Terrain.flat()
         self.checks = checks if checks is not None else CheckSettings()
@@ -210,6 +217,9 @@ class DrakeHybridBiped(LeafSystem):
             "assumption violated", WitnessFunctionDirection.kPositiveThenNonPositive,
             self.assumption_margin, UnrestrictedUpdateEvent(self.fall_reset))
         self.DeclareInitializationUnrestrictedUpdateEvent(self.lift_off_on_request)
+        if macro_step_s is not None:
+            self.DeclarePeriodicUnrestrictedUpdateEvent(float(macro_step_s), float(latch_delay_s),
+                                                        self.lift_off_on_request)
         self._cache_key = None
         self._cache_value = None
 
@@ -409,8 +419,12 @@ class DrakeHybridBiped(LeafSystem):
 
     def set_hybrid_state(self, context, time: float, theta, theta_dot, stance_ankle,
                          mode: HybridMode) -> None:
-        """Write a whole hybrid state into ``context`` (an initial or a restored state)."""
-        context.SetTime(float(time))
+        """Write a whole hybrid state into ``context`` (an initial or a restored state; the time is
+        set only on a root context: inside a Diagram the Simulator owns it)."""
+        try:
+            context.SetTime(float(time))
+        except RuntimeError:  # a subsystem's context: time belongs to the Diagram's root
+            pass
         context.SetContinuousState(np.concatenate([np.asarray(theta, float),
                                                    np.asarray(theta_dot, float)]))
         context.SetDiscreteState(self._stance_index, np.asarray(stance_ankle, float))

@@ -1,0 +1,52 @@
+"""Walk the closed loop as one Drake Diagram and write a Meshcat replay.
+
+    .venv/bin/python scripts/drake_diagram_walk.py [--stairs 0.1:0.4,0.1:0.4] [--duration 6]
+        [--html runs/diagram/replay.html] [--set NAME=VALUE ...]   (controller parameters)
+
+The Diagram: drake_ref/closed_loop.py (DrakeHybridBiped + StairSensor + NmpcSystem).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--stairs", default="", help="plant stairs, rise:run pairs (m)")
+    parser.add_argument("--stairs-start-x", type=float, default=0.8)
+    parser.add_argument("--duration", type=float, default=6.0, help="simulated time (s)")
+    parser.add_argument("--html", default="runs/diagram/replay.html")
+    parser.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                        help="a controller parameter (JSON value)")
+    args = parser.parse_args(argv)
+    from cosim.replay import write_replay_rows
+    from drake_ref.closed_loop import build_closed_loop, simulate_closed_loop
+
+    controller = {}
+    for item in args.set:
+        key, _, value = item.partition("=")
+        try:
+            controller[key] = json.loads(value)
+        except json.JSONDecodeError:
+            controller[key] = value
+    loop = build_closed_loop({"stairs": args.stairs, "stairs_start_x": args.stairs_start_x},
+                             controller)
+    summary = simulate_closed_loop(loop, args.duration)
+    print(json.dumps(summary))
+    rows = [(r["time"], [*r["theta"], *r["stance_ankle"]]) for r in loop.rows]
+    from components.robot import RobotParameters
+    path = write_replay_rows(rows, loop.terrain, RobotParameters(), args.html)
+    print(f"replay written to {path} (open it in a browser)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,25 @@
+"""The closed loop as one Drake Diagram (drake_ref/closed_loop.py) against the master's loop."""
+
+import numpy as np
+
+from components.controller.loop import closed_loop_step, initialize_loop, macro_step_time
+from components.controller.nmpc import Controller
+from components.plant import Plant
+from drake_ref.closed_loop import build_closed_loop, simulate_closed_loop
+
+
+def test_the_diagram_walks_like_the_master_loop():
+    """0.45 s from the default start (the double support and the first lift-off decisions): the
+    Diagram (Drake plant, sensor and NMPC systems) and Plant + Controller stepped as the master
+    does agree to 1e-5 (the Diagram latches each torque 1 ns late; Drake's integrator vs scipy's)."""
+    loop = build_closed_loop()
+    summary = simulate_closed_loop(loop, 0.45)
+    assert not summary["fell"]
+    plant, controller = Plant("plant"), Controller("controller")
+    initialize_loop(plant, controller)
+    for k, row in enumerate(loop.rows[1:]):
+        _, out = closed_loop_step(plant, controller, macro_step_time(k))
+        here = np.array([out[f"theta[{i}]"] for i in range(1, 6)]
+                        + [out[f"theta_dot[{i}]"] for i in range(1, 6)])
+        assert np.abs(np.array(row["theta"] + row["theta_dot"]) - here).max() < 1e-5, k
+    assert len(loop.rows) == 16
