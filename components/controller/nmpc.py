@@ -128,6 +128,10 @@ class Nmpc:
         high = np.deg2rad(np.array(st.theta_max_deg, dtype=float))
         if terrain["dest_z"] < -1e-3:  # stepping down: the stance shank may lean further
             high[0] = max(high[0], np.deg2rad(st.descending_theta1_max_deg))
+        from_below = (phase == SINGLE_SUPPORT and swing_start_z is not None
+                      and swing_start_z < reading.stance_z - 1e-3)
+        if from_below:  # just stepped up: the new stance shank may still lean as it landed
+            high[0] = max(high[0], np.deg2rad(st.ascending_theta1_max_deg))
         return LAYOUT.pack(theta, theta_dot, p, terrain, limits=(low, high))
 
     def _destination(self, theta, theta_dot, reading, points) -> str:
@@ -136,7 +140,11 @@ class Nmpc:
         (a destination that changes mid-swing moves y0 and H_m of (12)-(13) under the foot);
         it only moves on to the next tread once the heel is past the stance tread's window."""
         mem = self.memory
-        if mem.get("destination") is not None and mem.get("destination_stance") == reading.stance_x:
+        kept = mem.get("destination") is not None and mem.get("destination_stance") == reading.stance_x
+        if kept and self.settings.ascending_destination_rechoice \
+                and reading.ahead_z > reading.stance_z + 1e-3 and points["ankle_swing"][0] <= 0.0:
+            kept = False  # a higher tread ahead: chosen afresh while the heel is behind the ankle
+        if kept:
             low, high = self.terrain.landing_windows(reading)["here"]
             if mem["destination"] == "here" and points["ankle_swing"][0] > high:
                 mem["destination"] = "ahead"  # already past the stance tread's window

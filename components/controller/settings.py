@@ -143,6 +143,19 @@ class NmpcSettings:
         "every node, once the heel is past its foothold target; 0 is the paper's cost", 0.0)
     terminal_weight_factor: float = parameter_field(1.0, "1", "the progress terms of the last node "
                                                     "are multiplied by this", 0.0)
+    # -- ascending ---------------------------------------------------------------------------
+    ascending_theta1_max_deg: float = parameter_field(
+        30.0, "deg", "upper limit of theta1 (stance shank) in the single support after a step up "
+        "(the swing foot left a lower tread): the front shank lands on a higher tread leaning "
+        "further than Table 2's 30 deg (the swing shank's limit is 80), and a violated limit is "
+        "corrected violently by its L1 penalty (docs/nmpc.md, ascending); 30 is Table 2",
+        0.0, 90.0)
+    ascending_destination_rechoice: bool = parameter_field(
+        True, "", "while the tread ahead is higher, the swing foot's destination (stance tread or "
+        "the next) is chosen afresh at every step while the swing heel is behind the stance ankle "
+        "(the capture point grows as the COM speeds up after lift-off, so a short step onto the "
+        "same tread chosen at lift-off becomes a step up; commit a16d1be's rule); false: chosen "
+        "once at the start of the swing")
     # -- double support end (PAPER-NOTES gap 2) -------------------------------------------------
     lift_off_rule: str = parameter_field(
         "rear_force", "", "when lift_off_request becomes true: rear_force (the rear foot's normal "
