@@ -124,14 +124,21 @@ class Nmpc:
             # a lower tread ahead or aimed at, or the swing foot leaving a higher tread: slower
             # (docs/nmpc.md, descending)
             terrain["v_ref"] *= st.descending_velocity_factor
+        from_below = (phase == SINGLE_SUPPORT and swing_start_z is not None
+                      and swing_start_z < reading.stance_z - 1e-3)
+        front_higher = phase == DOUBLE_SUPPORT and front_z is not None and front_z > 1e-3
+        if terrain["dest_z"] > 1e-3 or from_below or front_higher:
+            # a step up aimed at, just taken, or under way in double support: slower
+            terrain["v_ref"] *= st.ascending_velocity_factor
         low = np.deg2rad(np.array(st.theta_min_deg, dtype=float))
         high = np.deg2rad(np.array(st.theta_max_deg, dtype=float))
         if terrain["dest_z"] < -1e-3:  # stepping down: the stance shank may lean further
             high[0] = max(high[0], np.deg2rad(st.descending_theta1_max_deg))
-        from_below = (phase == SINGLE_SUPPORT and swing_start_z is not None
-                      and swing_start_z < reading.stance_z - 1e-3)
         if from_below:  # just stepped up: the new stance shank may still lean as it landed
-            high[0] = max(high[0], np.deg2rad(st.ascending_theta1_max_deg))
+            # a funnel: the limit starts where the shank is (plus a margin), capped
+            funnel = min(float(theta[0]) + np.deg2rad(st.ascending_theta1_margin_deg),
+                         np.deg2rad(st.ascending_theta1_max_deg))
+            high[0] = max(high[0], funnel)
         return LAYOUT.pack(theta, theta_dot, p, terrain, limits=(low, high))
 
     def _destination(self, theta, theta_dot, reading, points) -> str:

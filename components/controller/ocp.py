@@ -620,6 +620,10 @@ class PhaseOcp:
         target = com[0] + com_v[0] / omega + terrain["xi_offset"]
         low = terrain["dest_lo"] + 2 * self.settings.edge_margin_m
         high = terrain["dest_hi"] - self.foot_length - 2 * self.settings.edge_margin_m
+        if self.settings.narrow_tread_centering:
+            # a tread shorter than the foot plus both margins: the foot's centre on the tread's
+            mid = 0.5 * (terrain["dest_lo"] + terrain["dest_hi"] - self.foot_length)
+            low, high = ca.fmin(low, mid), ca.fmax(high, mid)
         target = smooth_min(smooth_max(target, low, eps), ca.fmax(high, low), eps)
         heel = points[:, 4]
         return heel[0] - target, heel[1] - terrain["dest_z"]

@@ -144,18 +144,34 @@ class NmpcSettings:
     terminal_weight_factor: float = parameter_field(1.0, "1", "the progress terms of the last node "
                                                     "are multiplied by this", 0.0)
     # -- ascending ---------------------------------------------------------------------------
+    ascending_velocity_factor: float = parameter_field(
+        1.0, "1", "v_ref is multiplied by this while the swing foot aims at a higher tread, in the "
+        "single support after a step up and in the double support with the front foot higher "
+        "(1: the same v_ref everywhere)", 0.0, 2.0)
     ascending_theta1_max_deg: float = parameter_field(
         30.0, "deg", "upper limit of theta1 (stance shank) in the single support after a step up "
         "(the swing foot left a lower tread): the front shank lands on a higher tread leaning "
         "further than Table 2's 30 deg (the swing shank's limit is 80), and a violated limit is "
         "corrected violently by its L1 penalty (docs/nmpc.md, ascending); 30 is Table 2",
         0.0, 90.0)
+    ascending_theta1_margin_deg: float = parameter_field(
+        1.0, "deg", "after a step up the theta1 limit is a funnel: the measured theta1 plus this, "
+        "between Table 2's limit and ascending_theta1_max_deg", 0.0, 90.0)
     ascending_destination_rechoice: bool = parameter_field(
         True, "", "while the tread ahead is higher, the swing foot's destination (stance tread or "
         "the next) is chosen afresh at every step while the swing heel is behind the stance ankle "
         "(the capture point grows as the COM speeds up after lift-off, so a short step onto the "
         "same tread chosen at lift-off becomes a step up; commit a16d1be's rule); false: chosen "
         "once at the start of the swing")
+    narrow_tread_centering: bool = parameter_field(
+        True, "", "a destination tread shorter than the foot plus twice 2 edge margins (random "
+        "stairs: runs of 0.25-0.28 m) has an empty landing window: aim at its centre (false: such "
+        "a tread is never chosen ahead, and the OCP's target sits 4 cm behind its riser's margin)")
+    ascending_min_step_m: float = parameter_field(
+        0.0, "m", "when the tread ahead is higher and the stance tread's landing window lets the "
+        "heel land less than this ahead of the stance heel, the swing foot aims at the higher "
+        "tread (a shorter step to the foot of the riser is not taken); 0: the nearest window, as "
+        "on the level", 0.0, 1.0)
     # -- double support end (PAPER-NOTES gap 2) -------------------------------------------------
     lift_off_rule: str = parameter_field(
         "rear_force", "", "when lift_off_request becomes true: rear_force (the rear foot's normal "

@@ -89,7 +89,12 @@ class TerrainView:
         here_end = float(np.clip(reading.here_end_x - x0, -FAR, FAR))
         x_ahead = float(np.clip(reading.ahead_x - x0, -FAR, FAR))
         x_ahead_end = float(np.clip(reading.ahead_x + reading.ahead_depth - x0, -FAR, FAR))
-        return {"here": (m, here_end - w - m), "ahead": (x_ahead + 2 * m, x_ahead_end - w - 2 * m)}
+        ahead = (x_ahead + 2 * m, x_ahead_end - w - 2 * m)
+        if st.narrow_tread_centering and ahead[1] < ahead[0] and x_ahead_end - x_ahead >= w + m:
+            # shorter than the foot plus both margins: its centre (what the OCP's target does)
+            mid = 0.5 * (x_ahead + x_ahead_end - w)
+            ahead = (mid, mid)
+        return {"here": (m, here_end - w - m), "ahead": ahead}
 
     def choose_destination(self, reading: StairReading, target_x: float) -> str:
         """The tread whose landing window contains the foothold target (relative x), else the one
@@ -98,6 +103,10 @@ class TerrainView:
         if (self.settings.descending_skip_short_step and reading.ahead_z < reading.stance_z - 1e-3
                 and target_x > windows["here"][1] and windows["ahead"][1] >= windows["ahead"][0]):
             return "ahead"  # no short step onto the stance tread's nose: step down
+        if (reading.ahead_z > reading.stance_z + 1e-3
+                and windows["here"][1] < self.settings.ascending_min_step_m
+                and windows["ahead"][1] >= windows["ahead"][0]):
+            return "ahead"  # no room for a real step before the riser: step up
         distances = {}
         for name, (low, high) in windows.items():
             if high < low:  # no room for a foot
