@@ -134,7 +134,7 @@ class Nmpc:
         high = np.deg2rad(np.array(st.theta_max_deg, dtype=float))
         if terrain["dest_z"] < -1e-3:  # stepping down: the stance shank may lean further
             high[0] = max(high[0], np.deg2rad(st.descending_theta1_max_deg))
-        if from_below:  # just stepped up: the new stance shank may still lean as it landed
+        if from_below or front_higher:  # stepping up: the stance shank may lean as it landed
             # a funnel: the limit starts where the shank is (plus a margin), capped
             funnel = min(float(theta[0]) + np.deg2rad(st.ascending_theta1_margin_deg),
                          np.deg2rad(st.ascending_theta1_max_deg))

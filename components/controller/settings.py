@@ -149,14 +149,15 @@ class NmpcSettings:
         "single support after a step up and in the double support with the front foot higher "
         "(1: the same v_ref everywhere)", 0.0, 2.0)
     ascending_theta1_max_deg: float = parameter_field(
-        30.0, "deg", "upper limit of theta1 (stance shank) in the single support after a step up "
-        "(the swing foot left a lower tread): the front shank lands on a higher tread leaning "
-        "further than Table 2's 30 deg (the swing shank's limit is 80), and a violated limit is "
-        "corrected violently by its L1 penalty (docs/nmpc.md, ascending); 30 is Table 2",
-        0.0, 90.0)
+        60.0, "deg", "cap of the theta1 (stance shank) funnel while stepping up (single support "
+        "after the swing foot left a lower tread; double support with the front foot higher): the "
+        "front shank lands on a higher tread leaning further than Table 2's 30 deg (the swing "
+        "shank's limit is 80; a 0.25 m rise gives ~42 deg at lift-off), and a violated limit was "
+        "corrected violently by its L1 penalty (knee and hip at 350 N m, stance slip: "
+        "docs/nmpc.md, ascending); 30 is Table 2", 0.0, 90.0)
     ascending_theta1_margin_deg: float = parameter_field(
-        1.0, "deg", "after a step up the theta1 limit is a funnel: the measured theta1 plus this, "
-        "between Table 2's limit and ascending_theta1_max_deg", 0.0, 90.0)
+        1.0, "deg", "while stepping up the theta1 limit is a funnel: the measured theta1 plus "
+        "this, never below Table 2's limit nor above ascending_theta1_max_deg", 0.0, 90.0)
     ascending_destination_rechoice: bool = parameter_field(
         True, "", "while the tread ahead is higher, the swing foot's destination (stance tread or "
         "the next) is chosen afresh at every step while the swing heel is behind the stance ankle "
