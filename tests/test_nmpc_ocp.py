@@ -207,3 +207,37 @@ def test_descending_velocity_reference():
     assert P[v_ref][0] == pytest.approx(nmpc.settings.descending_velocity_factor
                                         * nmpc.settings.com_velocity_reference_mps)
     assert nmpc.settings.descending_velocity_factor < 1.0
+
+
+def test_ascending_theta1_funnel():
+    """Stepping up (the swing foot left a lower tread) theta1's upper limit is a funnel: the
+    measured theta1 + ascending_theta1_margin_deg, never below Table 2's 30 deg nor above
+    ascending_theta1_max_deg; on the level Table 2's."""
+    from components.controller.nmpc import Nmpc
+    nmpc = Nmpc(NmpcSettings(jit=False))
+    st = nmpc.settings
+    up = StairReading(0.0, 0.2, 0.2, 0.35, 0.4, 0.35, 0.3)
+    high = LAYOUT.slices["theta_high"]
+    leaning = np.array(MID_STANCE, dtype=float)
+    leaning[0] = np.deg2rad(42.0)
+    P = nmpc.parameters(leaning, MID_STANCE_RATE, SINGLE_SUPPORT, up, swing_start_z=0.0)
+    assert np.rad2deg(P[high][0]) == pytest.approx(42.0 + st.ascending_theta1_margin_deg)
+    nmpc.reset()
+    P = nmpc.parameters(MID_STANCE, MID_STANCE_RATE, SINGLE_SUPPORT, up, swing_start_z=0.0)
+    assert np.rad2deg(P[high][0]) == pytest.approx(max(30.0, np.rad2deg(MID_STANCE[0])
+                                                       + st.ascending_theta1_margin_deg))
+    nmpc.reset()
+    level = StairReading(0.0, 0.0, 0.0, 50.0, 0.0, 50.0, 1000.0)
+    P = nmpc.parameters(leaning, MID_STANCE_RATE, SINGLE_SUPPORT, level, swing_start_z=0.0)
+    assert np.rad2deg(P[high][0]) == pytest.approx(30.0)
+
+
+def test_narrow_tread_landing_window():
+    """A tread ahead shorter than the foot plus both edge margins gets a one-point window at its
+    centre (narrow_tread_centering), else none."""
+    reading = StairReading(0.0, 0.0, 0.0, 0.3, 0.2, 0.3, 0.25)
+    window = TerrainView(NmpcSettings()).landing_windows(reading)["ahead"]
+    assert window[0] == pytest.approx(window[1]) == pytest.approx(0.3 + 0.025)
+    low, high = TerrainView(NmpcSettings(narrow_tread_centering=False)).landing_windows(
+        reading)["ahead"]
+    assert high < low
