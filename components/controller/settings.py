@@ -147,7 +147,8 @@ class NmpcSettings:
     ascending_velocity_factor: float = parameter_field(
         1.0, "1", "v_ref is multiplied by this while the swing foot aims at a higher tread, in the "
         "single support after a step up and in the double support with the front foot higher "
-        "(1: the same v_ref everywhere)", 0.0, 2.0)
+        "(1: the same v_ref everywhere; 0.7 and 0.85 climbed fewer treads, docs/nmpc.md)", 0.0,
+        2.0)
     ascending_theta1_max_deg: float = parameter_field(
         60.0, "deg", "cap of the theta1 (stance shank) funnel while stepping up (single support "
         "after the swing foot left a lower tread; double support with the front foot higher): the "
@@ -165,14 +166,15 @@ class NmpcSettings:
         "same tread chosen at lift-off becomes a step up; commit a16d1be's rule); false: chosen "
         "once at the start of the swing")
     narrow_tread_centering: bool = parameter_field(
-        True, "", "a destination tread shorter than the foot plus twice 2 edge margins (random "
+        True, "", "a destination tread shorter than the foot plus four edge margins (random "
         "stairs: runs of 0.25-0.28 m) has an empty landing window: aim at its centre (false: such "
-        "a tread is never chosen ahead, and the OCP's target sits 4 cm behind its riser's margin)")
+        "a tread is never chosen by the destination rule, and the OCP's target is its riser plus "
+        "two margins, the toe past its far end)")
     ascending_min_step_m: float = parameter_field(
         0.0, "m", "when the tread ahead is higher and the stance tread's landing window lets the "
         "heel land less than this ahead of the stance heel, the swing foot aims at the higher "
         "tread (a shorter step to the foot of the riser is not taken); 0: the nearest window, as "
-        "on the level", 0.0, 1.0)
+        "on the level (0.06-0.25 m climbed fewer treads, docs/nmpc.md)", 0.0, 1.0)
     # -- double support end (PAPER-NOTES gap 2) -------------------------------------------------
     lift_off_rule: str = parameter_field(
         "rear_force", "", "when lift_off_request becomes true: rear_force (the rear foot's normal "
