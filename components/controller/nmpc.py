@@ -129,10 +129,21 @@ class Nmpc:
             # a lower tread ahead or aimed at, or the swing foot leaving a higher tread: slower
             # (docs/nmpc.md, descending)
             terrain["v_ref"] *= st.descending_velocity_factor
+        from_below = (phase == SINGLE_SUPPORT and swing_start_z is not None
+                      and swing_start_z < reading.stance_z - 1e-3)
+        front_higher = phase == DOUBLE_SUPPORT and front_z is not None and front_z > 1e-3
+        if terrain["dest_z"] > 1e-3 or from_below or front_higher:
+            # a step up aimed at, just taken, or under way in double support: slower
+            terrain["v_ref"] *= st.ascending_velocity_factor
         low = np.deg2rad(np.array(st.theta_min_deg, dtype=float))
         high = np.deg2rad(np.array(st.theta_max_deg, dtype=float))
         if terrain["dest_z"] < -1e-3:  # stepping down: the stance shank may lean further
             high[0] = max(high[0], np.deg2rad(st.descending_theta1_max_deg))
+        if from_below or front_higher:  # stepping up: the stance shank may lean as it landed
+            # a funnel: the limit starts where the shank is (plus a margin), capped
+            funnel = min(float(theta[0]) + np.deg2rad(st.ascending_theta1_margin_deg),
+                         np.deg2rad(st.ascending_theta1_max_deg))
+            high[0] = max(high[0], funnel)
         return LAYOUT.pack(theta, theta_dot, p, terrain, limits=(low, high), network=self.network)
 
     def _destination(self, theta, theta_dot, reading, points) -> str:
@@ -141,7 +152,11 @@ class Nmpc:
         (a destination that changes mid-swing moves y0 and H_m of (12)-(13) under the foot);
         it only moves on to the next tread once the heel is past the stance tread's window."""
         mem = self.memory
-        if mem.get("destination") is not None and mem.get("destination_stance") == reading.stance_x:
+        kept = mem.get("destination") is not None and mem.get("destination_stance") == reading.stance_x
+        if kept and self.settings.ascending_destination_rechoice \
+                and reading.ahead_z > reading.stance_z + 1e-3 and points["ankle_swing"][0] <= 0.0:
+            kept = False  # a higher tread ahead: chosen afresh while the heel is behind the ankle
+        if kept:
             low, high = self.terrain.landing_windows(reading)["here"]
             if mem["destination"] == "here" and points["ankle_swing"][0] > high:
                 mem["destination"] = "ahead"  # already past the stance tread's window
