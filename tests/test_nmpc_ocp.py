@@ -281,3 +281,21 @@ def test_narrow_tread_landing_window():
     low, high = TerrainView(NmpcSettings(narrow_tread_centering=False)).landing_windows(
         reading)["ahead"]
     assert high < low
+
+
+def test_torso_rate_weight_parameter():
+    """The torso damping weight is an NLP parameter: sqrt(torso_rate_weight) on the level, replaced
+    by sqrt(ascending_torso_rate_weight) while stepping up; both 0 by default (the paper's cost)."""
+    from components.controller.nmpc import Nmpc
+    w = LAYOUT.slices["w_torso_sqrt"]
+    up = StairReading(0.0, 0.2, 0.2, 0.35, 0.4, 0.35, 0.3)
+    level = StairReading(0.0, 0.0, 0.0, 50.0, 0.0, 50.0, 1000.0)
+    nmpc = Nmpc(NmpcSettings(jit=False))
+    assert nmpc.parameters(MID_STANCE, MID_STANCE_RATE, SINGLE_SUPPORT, level,
+                           swing_start_z=0.0)[w][0] == 0.0
+    nmpc = Nmpc(NmpcSettings(jit=False, torso_rate_weight=100.0, ascending_torso_rate_weight=4.0))
+    assert nmpc.parameters(MID_STANCE, MID_STANCE_RATE, SINGLE_SUPPORT, level,
+                           swing_start_z=0.0)[w][0] == pytest.approx(10.0)
+    nmpc.reset()
+    assert nmpc.parameters(MID_STANCE, MID_STANCE_RATE, SINGLE_SUPPORT, up,
+                           swing_start_z=0.0)[w][0] == pytest.approx(2.0)

@@ -135,6 +135,7 @@ class Nmpc:
         if terrain["dest_z"] > 1e-3 or from_below or front_higher:
             # a step up aimed at, just taken, or under way in double support: slower
             terrain["v_ref"] *= st.ascending_velocity_factor
+            terrain["w_torso_sqrt"] = float(np.sqrt(st.ascending_torso_rate_weight))
         low = np.deg2rad(np.array(st.theta_min_deg, dtype=float))
         high = np.deg2rad(np.array(st.theta_max_deg, dtype=float))
         if terrain["dest_z"] < -1e-3:  # stepping down: the stance shank may lean further

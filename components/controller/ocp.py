@@ -57,6 +57,7 @@ TERRAIN_NAMES = (
     "hip_target", "w_hip_sqrt",  # descending: sqrt of the weight pulling the hip down to hip_target
     "target_min",  # the foothold target is at least this (relative x; -10: no bound)
     "swing_room",  # descending: (12)'s lower bound fades over this distance before the window's end
+    "w_torso_sqrt",  # sqrt of the weight of the squared torso velocity at every node (paper: 0)
 )
 
 
@@ -524,6 +525,7 @@ class PhaseOcp:
                 ca.DM.zeros(2), points[:, 0], corner_x, corner_z) + sig, 0.0, np.inf, k, soft=True)
             factor = st.terminal_weight_factor if k == N else 1.0
             progress.append(ca.sqrt(par["w_v"] * factor) * (com_vx - par["v_ref"]))
+            progress.append(par["w_torso_sqrt"] * v[k][2])  # torso damping (the paper: 0)
             if not double:
                 # descending: the hip down towards its target (weight 0 otherwise and in the paper)
                 progress.append(par["w_hip_sqrt"] * smooth_max(hip[1] - par["hip_target"], 0.0,
@@ -629,7 +631,8 @@ class PhaseOcp:
             momentum = weight * 0.1  # N s scale of the impulse
             rows += [impulse[1] / momentum, (mu * impulse[1] - impulse[0]) / momentum,
                      (mu * impulse[1] + impulse[0]) / momentum]
-            low, high = np.deg2rad(st.theta_min_deg[2]), np.deg2rad(st.theta_max_deg[2])
+            low = np.deg2rad(st.theta_min_deg[2] + st.touchdown_torso_margin_deg)
+            high = np.deg2rad(st.theta_max_deg[2] - st.touchdown_torso_margin_deg)
             torso_ahead = qn[2] + st.torso_lookahead_s * ca.dot(maps[58:63], vn)
             rows += [torso_ahead - low, high - torso_ahead]
         add("td_compatibility", ca.vertcat(*rows) + off, 0.0, np.inf, node, soft=True)

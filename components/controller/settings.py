@@ -52,6 +52,22 @@ class NmpcSettings:
     torso_margin_deg: float = parameter_field(
         0.3, "deg", "the torso bound (10) is tightened by this much in the prediction, because the "
         "plant moves between the nodes (paper: 0)", 0.0, 3.0)
+    torso_rate_weight: float = parameter_field(
+        0.0, "s^2/rad^2", "weight of the squared torso angular velocity at every predicted node "
+        "(damps the torso's swing from one bound of (10) to the other, which a touchdown then "
+        "carries past the bound). Off: 100 made up1, updown10, down15, down20, torso_flat strict "
+        "successes but every randdown fell at its first step down from other first-riser "
+        "positions (docs/nmpc.md); 1000 broke flat ground; the paper: 0, no such term", 0.0)
+    ascending_torso_rate_weight: float = parameter_field(
+        0.0, "s^2/rad^2", "replaces torso_rate_weight while a step up is aimed at, just taken, or "
+        "under way in double support (0: no torso damping there, as in the paper; 100 with the "
+        "touchdown torso margin: 69 vs 68 random treads up over two offsets, updown10 worse)", 0.0)
+    touchdown_torso_margin_deg: float = parameter_field(
+        0.5, "deg", "the torso rows of the touchdown-compatibility block (the torso's angle plus "
+        "torso_lookahead_s times its post-impact velocity) use the bound (10) tightened by this: "
+        "the torso reached its bound with ~25 deg/s just before a touchdown and the impact carried "
+        "it past 3 deg (up1: 3.06 -> 2.83 deg, down20 3.50 -> 2.77; docs/nmpc.md); 0 is Table 2's "
+        "bound (the paper has no touchdown rows)", 0.0, 3.0)
     hip_height_min_m: float = parameter_field(
         0.80, "m", "lower bound of the hip band (11) in double support (the paper's (11) is a "
         "double-support constraint), above the lower of the two ankles", 0.0, 1.04)

@@ -190,6 +190,8 @@ class TerrainView:
                            if dest[0] < -1e-3 and front_ankle_z is None else 0.0),
             "target_min": -FAR,
             "swing_room": st.descending_swing_room_m if dest[0] < -1e-3 else 0.0,
+            # torso damping (sqrt of the weight; the controller scales it while stepping up)
+            "w_torso_sqrt": float(np.sqrt(st.torso_rate_weight)),
         }
         window_end = here_end - self.foot_length - 2 * st.edge_margin_m
         if (same_tread and front_ankle_z is None and z_ahead < -1e-3
