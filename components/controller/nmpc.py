@@ -27,7 +27,7 @@ from components.controller.settings import NmpcSettings
 from components.controller.solver import (STATUS_FAILED, STATUS_LATE, STATUS_NOT_CONVERGED,
                                           STATUS_OK, make_solver)
 from components.controller.safety import TorqueProjection
-from components.controller.terrain_view import StairReading, TerrainView
+from components.controller.terrain_view import NO_CORNER_Z, StairReading, TerrainView
 from components.robot import RobotParameters
 
 #: at most this many SQP iterations right after a phase change (cold start; stops when converged)
@@ -123,6 +123,20 @@ class Nmpc:
                        w_td=st.touchdown_weight, lift_flag=0.0, td_enable=1.0)
         if phase == SINGLE_SUPPORT:
             terrain["lift_flag"] = self._lift_flag(theta, theta_dot, reading)
+        if (phase == SINGLE_SUPPORT and st.descending_rear_corner_release
+                and terrain["dest_z"] < -1e-3 and terrain["corner1_z"] > NO_CORNER_Z + 1.0
+                and min(points["ankle_swing"][0], points["knee_swing"][0])
+                > terrain["corner1_x"] + st.edge_margin_m):
+            # stepping down past the stance tread's rear corner: (14) for it would keep the swing
+            # ankle above the stance tread (docs/nmpc.md 4b, the rear corner release)
+            terrain["corner1_z"] = NO_CORNER_Z
+        if (phase == SINGLE_SUPPORT and st.descending_y0_stance and terrain["dest_z"] < -1e-3
+                and terrain["y_start"] > 1e-3
+                and points["ankle_swing"][0] > terrain["corner1_x"] + st.edge_margin_m):
+            # stepping down from a higher tread, the heel past the stance tread's rear edge: the
+            # lift half's y0 and H_m from the stance tread (docs/nmpc.md 4b)
+            terrain["y_start"] = 0.0
+            terrain["h_apex"] = st.swing_apex_m
         from_above = (phase == SINGLE_SUPPORT and swing_start_z is not None
                       and swing_start_z > reading.stance_z + 1e-3)
         if terrain["dest_z"] < -1e-3 or reading.ahead_z < reading.stance_z - 1e-3 or from_above:

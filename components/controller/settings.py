@@ -160,6 +160,20 @@ class NmpcSettings:
         "speed fades out linearly over the last this-many metres before the far end of the "
         "destination's landing window (the foot must not be driven past the lower tread); 0: the "
         "paper's (12)", 0.0, 1.0)
+    descending_rear_corner_release: bool = parameter_field(
+        True, "", "while the destination tread is lower, the up-step corner at the back of the "
+        "stance tread (a landing reached by a step up) no longer constrains the swing shank (14) "
+        "once the measured swing ankle and knee are ahead of it by edge_margin_m: past the corner "
+        "the row 'shank behind the corner or ankle above it' forbade the foot to go below the "
+        "stance tread, so it hovered over the nose of the first step down (docs/nmpc.md 4b); "
+        "false: (14) for that corner throughout (the previous reading)")
+    descending_y0_stance: bool = parameter_field(
+        True, "", "while the destination tread is lower and the swing foot left a higher tread "
+        "(the step off the landing onto the first lower tread, then the flight), y0 and H_m of the "
+        "lift half of (12)-(13) are taken from the stance tread once the measured swing heel is "
+        "past the stance tread's rear edge by edge_margin_m, instead of from the higher tread left "
+        "(below that y0 both bounds of (12) are 0: the foot, come down over the stance tread, was "
+        "frozen there, docs/nmpc.md 4b); false: the higher of the two treads throughout")
     foothold_weight: float = parameter_field(
         1.0e4, "1/m^2", "weight of the swing heel's distance to its foothold target at the last node "
         "(target: the COM's capture point + foothold_offset_m, on the sensed destination tread); "
