@@ -281,3 +281,30 @@ def test_narrow_tread_landing_window():
     low, high = TerrainView(NmpcSettings(narrow_tread_centering=False)).landing_windows(
         reading)["ahead"]
     assert high < low
+
+
+def test_descending_rear_corner_release_and_y0():
+    """Descending (docs/nmpc.md 4b): once the swing leg is past the stance tread's rear up-step
+    corner, (14) for it is dropped (it kept the swing ankle above the stance tread); after leaving a
+    higher tread, y0 and H_m of (12)-(13) come from the stance tread once the heel is past its rear
+    edge. Both only while the destination is lower; the flags restore the previous reading."""
+    from components.controller.nmpc import Nmpc
+    from components.controller.terrain_view import NO_CORNER_Z
+    below = StairReading(-1.0, 0.0, 0.0, -0.5, 0.2, -0.5, 1.0)  # a flight up to a landing
+    landing = StairReading(0.0, 0.2, 0.2, 0.5, 0.0, 0.5, 0.4)  # on the landing, a lower tread ahead
+    values = {}
+    for flags in (True, False):
+        nmpc = Nmpc(NmpcSettings(jit=False, descending_rear_corner_release=flags,
+                                 descending_y0_stance=flags))
+        nmpc.terrain.update(below)
+        nmpc.memory.update(destination="ahead", destination_stance=0.0)
+        P = nmpc.parameters(MID_STANCE, MID_STANCE_RATE, SINGLE_SUPPORT, landing,
+                            swing_start_z=0.4)
+        values[flags] = {n: float(P[LAYOUT.slices[n]][0])
+                         for n in ("corner1_z", "y_start", "h_apex", "dest_z")}
+    assert values[True]["dest_z"] == pytest.approx(-0.2)
+    assert values[False]["corner1_z"] == pytest.approx(0.0)
+    assert values[True]["corner1_z"] == NO_CORNER_Z
+    assert values[False]["y_start"] == pytest.approx(0.2)
+    assert values[True]["y_start"] == 0.0
+    assert values[True]["h_apex"] == pytest.approx(NmpcSettings().swing_apex_m)
