@@ -57,7 +57,6 @@ TERRAIN_NAMES = (
     "hip_target", "w_hip_sqrt",  # descending: sqrt of the weight pulling the hip down to hip_target
     "target_min",  # the foothold target is at least this (relative x; -10: no bound)
     "swing_room",  # descending: (12)'s lower bound fades over this distance before the window's end
-    "land_gain", "land_v0",  # descending: the foot's sink speed <= land_v0 + land_gain * height
 )
 
 
@@ -238,16 +237,7 @@ class SwingGeometry:
         # the stance tread when descending, the foot must first clear that tread's nose)
         over_destination = logistic(x_e - terrain["dest_lo"], st.switch_width_m)
         landing = bound * over_destination - ydot + relax * (1.0 - switch)
-        rows = [horizontal_low, horizontal_high, lift, landing, cap]
-        if "land_gain" in terrain:
-            # descending: over the lower tread the foot sinks at most land_v0 + land_gain * its
-            # height above the tread (a touchdown at ~1 m/s made the front foot slip under the held
-            # torque: docs/nmpc.md 4b); land_gain = 0 switches the row off (the paper's (13))
-            gain = terrain["land_gain"]
-            gate = ca.if_else(gain > 0.0, over_destination * switch, 0.0)
-            height = smooth_max(y_e - terrain["dest_z"], 0.0, st.smoothing_m)
-            rows.append(ydot + terrain["land_v0"] + gain * height + 10.0 * (1.0 - gate))
-        return ca.vertcat(*rows)
+        return ca.vertcat(horizontal_low, horizontal_high, lift, landing, cap)
 
     def point_clearance(self, point, z_tread, x_low, x_high, height=0.0):
         """>= 0 when `point` is `height` above the tread [x_low, x_high] x {z_tread} or beside it

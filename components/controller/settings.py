@@ -174,15 +174,6 @@ class NmpcSettings:
         "past the stance tread's rear edge by edge_margin_m, instead of from the higher tread left "
         "(below that y0 both bounds of (12) are 0: the foot, come down over the stance tread, was "
         "frozen there, docs/nmpc.md 4b); false: the higher of the two treads throughout")
-    descending_landing_gain: float = parameter_field(
-        0.0, "1/s", "while the destination tread is lower, over it the swing foot sinks at most "
-        "descending_landing_speed_mps + this times its height above the tread (a soft row next to "
-        "(13), whose landing half only bounds the sink speed from below: the foot hit a lower tread "
-        "at ~1 m/s and the front foot slipped under the held torque, docs/nmpc.md 4b; 8 fixed some "
-        "touchdowns and broke others, so it is off); 0: off (the paper's (13) alone)", 0.0, 100.0)
-    descending_landing_speed_mps: float = parameter_field(
-        0.3, "m/s", "the sink speed allowed at the lower tread's surface by "
-        "descending_landing_gain's row", 0.0, 5.0)
     foothold_weight: float = parameter_field(
         1.0e4, "1/m^2", "weight of the swing heel's distance to its foothold target at the last node "
         "(target: the COM's capture point + foothold_offset_m, on the sensed destination tread); "

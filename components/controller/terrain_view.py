@@ -190,8 +190,6 @@ class TerrainView:
                            if dest[0] < -1e-3 and front_ankle_z is None else 0.0),
             "target_min": -FAR,
             "swing_room": st.descending_swing_room_m if dest[0] < -1e-3 else 0.0,
-            "land_gain": st.descending_landing_gain if dest[0] < -1e-3 else 0.0,
-            "land_v0": st.descending_landing_speed_mps,
         }
         window_end = here_end - self.foot_length - 2 * st.edge_margin_m
         if (same_tread and front_ankle_z is None and z_ahead < -1e-3
