@@ -138,33 +138,22 @@ class ClosedLoop:
 
     def plant_half_step(self) -> dict:
         """Plant and identifier over [t_k, t_k+1]; returns the plant's outputs at t_k+1."""
-        from components.controller.loop import _identifier_inputs, _network_of
-        from components.controller.loop import macro_step_time
+        from components.controller.loop import macro_step_time, plant_half_step
 
-        t = macro_step_time(self.k)
-        command = self.controller.get_outputs()
+        requested = self.controller.get_output("lift_off_request")
         before_phase = self.plant.get_output("phase")
-        self.plant.set_inputs({**{f"u[{i}]": command[f"u[{i}]"] for i in range(1, 6)},
-                               "lift_off_request": command["lift_off_request"]})
-        self.plant.do_step(t, 0.03)
-        measured = self.plant.get_outputs()
-        if self.identifier is not None:
-            self.identifier.set_inputs(_identifier_inputs(self.identifier, measured))
-            self.identifier.do_step(t, 0.03)
-            self.controller.set_inputs(_network_of(self.identifier))
-        lifted = before_phase == 1 and command["lift_off_request"] and measured["phase"] == 0
-        if lifted:
+        measured = plant_half_step(self.plant, self.controller, macro_step_time(self.k),
+                                   identifier=self.identifier)
+        if before_phase == 1 and requested and measured["phase"] == 0:  # lifted off
             self.steps_since_lift_off = 1
         elif self.steps_since_lift_off is not None:
             self.steps_since_lift_off += 1
         return measured
 
     def controller_half_step(self) -> None:
-        from components.controller.loop import CONTROLLER_INPUTS, macro_step_time
+        from components.controller.loop import controller_half_step, macro_step_time
 
-        measured = self.plant.get_outputs()
-        self.controller.set_inputs({name: measured[name] for name in CONTROLLER_INPUTS})
-        self.controller.do_step(macro_step_time(self.k), 0.03)
+        controller_half_step(self.plant, self.controller, macro_step_time(self.k))
         self.k += 1
 
     def set_plant_state(self, state: np.ndarray) -> None:
@@ -180,6 +169,8 @@ def walk_sections(loop: ClosedLoop, settings: PoincareSettings, until_one: bool 
                   max_time_s: float | None = None) -> tuple[list[SectionPoint], dict]:
     """Run the loop; the section points it crosses (with snapshots before the controller's step).
     `until_one`: stop at the first section point. Returns (points, the plant's last outputs)."""
+    from components.controller.loop import macro_step_time
+
     points: list[SectionPoint] = []
     limit = int(round((max_time_s or settings.walk_time_s) / settings.step_s))
     measured = loop.plant.get_outputs()
@@ -189,7 +180,7 @@ def walk_sections(loop: ClosedLoop, settings: PoincareSettings, until_one: bool 
             break
         if (loop.steps_since_lift_off == settings.section_offset_steps
                 and measured["phase"] == 0):
-            points.append(SectionPoint(time_s=(loop.k + 1) * settings.step_s,
+            points.append(SectionPoint(time_s=macro_step_time(loop.k + 1),
                                        step_count=int(measured["step_count"]),
                                        state=_state(measured), snapshot=loop.snapshot(),
                                        stance_x=float(measured["stance_tip_x"])))

@@ -47,12 +47,11 @@ def _read(run_dir: Path):
 
 
 def _segment_pose(a, b):
+    """The pose of a cylinder (axis z) from point a to point b of the x-z plane."""
     from pydrake.math import RigidTransform, RotationMatrix
 
-    dx, dz = b[0] - a[0], b[1] - a[1]
-    rotation = RotationMatrix.MakeYRotation(math.atan2(dx, dz))
-    middle = [(a[0] + b[0]) / 2.0, 0.0, (a[1] + b[1]) / 2.0]
-    return RigidTransform(rotation, middle), math.hypot(dx, dz)
+    rotation = RotationMatrix.MakeYRotation(math.atan2(b[0] - a[0], b[1] - a[1]))
+    return RigidTransform(rotation, [(a[0] + b[0]) / 2.0, 0.0, (a[1] + b[1]) / 2.0])
 
 
 def write_replay(run_dir: str | Path, html: str | Path | None = None, meshcat=None) -> Path:
@@ -62,7 +61,7 @@ def write_replay(run_dir: str | Path, html: str | Path | None = None, meshcat=No
     run_dir = Path(run_dir)
     rows, parameters = _read(run_dir)
     plant = Plant("plant")
-    plant.set_parameters({k: v for k, v in parameters.items()})
+    plant.set_parameters(dict(parameters))
     path = Path(html) if html else run_dir / "replay.html"
     return write_replay_rows(rows, plant.parameters.terrain(), plant.parameters.true_robot(), path,
                              meshcat)
@@ -103,19 +102,17 @@ def write_replay_rows(rows, terrain, robot, html: str | Path, meshcat=None) -> P
     meshcat.SetObject("/biped/swing_foot", Box(foot, 0.08, 0.02), colours["swing"])
     step = rows[1][0] - rows[0][0] if len(rows) > 1 else 0.03
     meshcat.StartRecording(frames_per_second=1.0 / step, set_visualizations_while_recording=False)
-    from pydrake.math import RigidTransform as Pose
     for time, values in rows:
         theta = np.array(values[:5])
         origin = np.array(values[5:7])
         points = {name: origin + np.asarray(p) for name, p in model.points(theta).items()}
         points["stance_ankle"] = origin
         for name, start, end in LINKS:
-            pose, _ = _segment_pose(points[start], points[end])
-            meshcat.SetTransform(f"/biped/{name}", pose, time)
+            meshcat.SetTransform(f"/biped/{name}", _segment_pose(points[start], points[end]), time)
         for name, ankle in (("stance_foot", points["stance_ankle"]),
                             ("swing_foot", points["ankle_swing"])):
-            meshcat.SetTransform(f"/biped/{name}", Pose([ankle[0] + foot / 2.0, 0.0, ankle[1] + 0.01]),
-                                 time)
+            meshcat.SetTransform(f"/biped/{name}",
+                                 RigidTransform([ankle[0] + foot / 2.0, 0.0, ankle[1] + 0.01]), time)
     meshcat.StopRecording()
     meshcat.PublishRecording()
     path = Path(html)

@@ -45,12 +45,10 @@ def _network_of(identifier) -> dict:
     return {name: value for name, value in outputs.items() if name.startswith("rbf[")}
 
 
-def closed_loop_step(plant, controller, time_s: float, step_s: float = 0.03,
-                     identifier=None) -> tuple[dict, dict]:
-    """Advance all by one macro step; return (the controller's outputs, the plant's outputs).
-
-    The controller's outputs at entry are the torque of [t, t + h] (computed at the previous step
-    or at its initialisation: start with `initialize_loop`)."""
+def plant_half_step(plant, controller, time_s: float, step_s: float = 0.03,
+                    identifier=None) -> dict:
+    """The plant over [t, t + h] with the controller's present command, then the identifier on
+    that step (its network handed to the controller's inputs); returns the plant's outputs."""
     command = controller.get_outputs()
     plant.set_inputs({**{f"u[{i}]": command[f"u[{i}]"] for i in range(1, 6)},
                       "lift_off_request": command["lift_off_request"]})
@@ -60,6 +58,22 @@ def closed_loop_step(plant, controller, time_s: float, step_s: float = 0.03,
         identifier.set_inputs(_identifier_inputs(identifier, measured))
         identifier.do_step(time_s, step_s)
         controller.set_inputs(_network_of(identifier))
+    return measured
+
+
+def controller_half_step(plant, controller, time_s: float, step_s: float = 0.03) -> dict:
+    """The controller reads the plant's outputs at t + h and computes the next command."""
+    measured = plant.get_outputs()
     controller.set_inputs({name: measured[name] for name in CONTROLLER_INPUTS})
     controller.do_step(time_s, step_s)
-    return controller.get_outputs(), measured
+    return controller.get_outputs()
+
+
+def closed_loop_step(plant, controller, time_s: float, step_s: float = 0.03,
+                     identifier=None) -> tuple[dict, dict]:
+    """Advance all by one macro step; return (the controller's outputs, the plant's outputs).
+
+    The controller's outputs at entry are the torque of [t, t + h] (computed at the previous step
+    or at its initialisation: start with `initialize_loop`)."""
+    measured = plant_half_step(plant, controller, time_s, step_s, identifier)
+    return controller_half_step(plant, controller, time_s, step_s), measured

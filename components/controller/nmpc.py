@@ -184,6 +184,13 @@ class Nmpc:
         mem["destination_stance"] = reading.stance_x
         return mem["destination"]
 
+    def _set_touchdown_maps(self, ocp, w, P, theta, theta_dot) -> None:
+        """P's touchdown maps: at the measured state (node 0) and at w's prediction of node 1."""
+        values = ocp.evaluate(w, P)
+        q1 = np.asarray(values[1])[:, 1]
+        v1 = np.asarray(values[2])[:, 1]
+        P[LAYOUT.slices["touchdown"]] = touchdown_maps(self.model, theta, theta_dot, q1, v1)
+
     def _near_touchdown(self, theta, P, height: float = 0.03) -> bool:
         """The swing heel is ahead of the stance ankle and within `height` of its destination."""
         ankle = self.model.points(theta)["ankle_swing"]
@@ -300,19 +307,13 @@ class Nmpc:
             solver = self.cold_solvers[phase]
         if phase == SINGLE_SUPPORT:
             # the touchdown maps: at the measured state and at the guess's prediction of node 1
-            values = ocp.evaluate(guess, P)
-            q1 = np.asarray(values[1])[:, 1]
-            v1 = np.asarray(values[2])[:, 1]
-            P[LAYOUT.slices["touchdown"]] = touchdown_maps(self.model, theta, theta_dot, q1, v1)
+            self._set_touchdown_maps(ocp, guess, P, theta, theta_dot)
         self.last_problem = (phase, P, guess, lam)  # for diagnostics only (not part of the state)
         result = solver.solve(P, guess, lam)
         if phase == SINGLE_SUPPORT and result.usable and self._near_touchdown(theta, P):
             # the node-1 touchdown maps were evaluated at the guess: refresh them at the solution's
             # own prediction of node 1 and solve again from it (the touchdown rows depend on them)
-            values = ocp.evaluate(result.w, P)
-            q1 = np.asarray(values[1])[:, 1]
-            v1 = np.asarray(values[2])[:, 1]
-            P[LAYOUT.slices["touchdown"]] = touchdown_maps(self.model, theta, theta_dot, q1, v1)
+            self._set_touchdown_maps(ocp, result.w, P, theta, theta_dot)
             again = self.solvers[phase].solve(P, result.w, result.lam_g)
             again.time_ms += result.time_ms
             result = again if again.usable else result
