@@ -178,7 +178,7 @@ def simulate_closed_loop(loop: ClosedLoopDiagram, duration_s: float, initial=Non
     loop.rows.clear()
     steps = int(round(duration_s / loop.nmpc.step_s))
     for k in range(steps + 1):
-        t = k * loop.nmpc.step_s
+        t = round(k * loop.nmpc.step_s, 9)  # the macro-step grid, without float drift
         if k > 0:
             simulator.AdvanceTo(t)
         x = plant_context.get_continuous_state_vector().CopyToVector()

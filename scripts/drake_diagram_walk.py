@@ -18,6 +18,28 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 
+def compare(loop, controller_parameters, args) -> float:
+    """max |state difference| (rad, rad/s) between the Diagram's rows and Plant + Controller."""
+    import numpy as np
+
+    from components.controller.loop import closed_loop_step, initialize_loop, macro_step_time
+    from components.controller.nmpc import Controller
+    from components.plant import Plant
+
+    plant, controller = Plant("plant"), Controller("controller")
+    plant.set_parameters({"stairs": args.stairs, "stairs_start_x": args.stairs_start_x})
+    controller.set_parameters(controller_parameters)
+    initialize_loop(plant, controller)
+    largest = 0.0
+    for k, row in enumerate(loop.rows[1:]):
+        _, out = closed_loop_step(plant, controller, macro_step_time(k))
+        here = [out[f"theta[{i}]"] for i in range(1, 6)] + [out[f"theta_dot[{i}]"] for i in range(1, 6)]
+        largest = max(largest, float(np.abs(np.array(row["theta"] + row["theta_dot"]) - here).max()))
+        if out["fallen"]:
+            break
+    return largest
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--stairs", default="", help="plant stairs, rise:run pairs (m)")
@@ -26,6 +48,9 @@ def main(argv=None) -> int:
     parser.add_argument("--html", default="runs/diagram/replay.html")
     parser.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                         help="a controller parameter (JSON value)")
+    parser.add_argument("--compare", action="store_true",
+                        help="also step Plant + Controller as the master does and print the "
+                             "largest state difference to the Diagram's walk")
     args = parser.parse_args(argv)
     from cosim.replay import write_replay_rows
     from drake_ref.closed_loop import build_closed_loop, simulate_closed_loop
@@ -41,6 +66,8 @@ def main(argv=None) -> int:
                              controller)
     summary = simulate_closed_loop(loop, args.duration)
     print(json.dumps(summary))
+    if args.compare:
+        print(f"largest state difference to the master's loop: {compare(loop, controller, args):.3g}")
     rows = [(r["time"], [*r["theta"], *r["stance_ankle"]]) for r in loop.rows]
     from components.robot import RobotParameters
     path = write_replay_rows(rows, loop.terrain, RobotParameters(), args.html)

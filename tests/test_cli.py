@@ -11,7 +11,6 @@ import time
 import types
 from pathlib import Path
 
-import pytest
 
 from cosim.cli import main
 from cosim.progress import ProgressBar

@@ -7,46 +7,7 @@ import pytest
 from components import rbf
 from components.component import ComponentError
 from components.identifier import Identifier, offline_network
-from components.plant import Plant
-from components.reference_gait import ComputedTorqueWalker
-
-STATE = [f"theta[{i}]" for i in range(1, 6)] + [f"theta_dot[{i}]" for i in range(1, 6)]
-
-
-def identifier_inputs(plant_outputs, u):
-    values = {name: plant_outputs[name] for name in STATE + ["phase", "stance_leg", "step_count"]}
-    values.update({f"u[{i + 1}]": float(u[i]) for i in range(5)})
-    return values
-
-
-def walk_with_identifier(plant_parameters, seconds, identifier_parameters=None):
-    """The computed-torque walker drives the plant; the identifier trains on every step. Returns
-    (identifier, [(prediction_error, model_error)] per trained sample)."""
-    plant = Plant("plant")
-    plant.set_parameters(plant_parameters)
-    plant.initialize(0.0)
-    identifier = Identifier("identifier")
-    identifier.set_parameters(identifier_parameters or {})
-    out = plant.get_outputs()
-    identifier.set_inputs(identifier_inputs(out, np.zeros(5)))
-    identifier.initialize(0.0)
-    walker = ComputedTorqueWalker()
-    errors = []
-    for n in range(int(round(seconds / 0.03))):
-        t = n * 0.03
-        u, request = walker(t, out)
-        plant.set_inputs({**{f"u[{i + 1}]": u[i] for i in range(5)}, "lift_off_request": request})
-        plant.do_step(t, 0.03)
-        out = plant.get_outputs()
-        if out["fallen"]:
-            break
-        before = identifier.get_output("samples")
-        identifier.set_inputs(identifier_inputs(out, u))
-        identifier.do_step(t, 0.03)
-        if identifier.get_output("samples") > before:
-            errors.append((identifier.get_output("prediction_error_nm"),
-                           identifier.get_output("model_error_nm")))
-    return identifier, np.array(errors)
+from benchmarks.identifier import walk_with_identifier
 
 
 def test_casadi_expression_equals_the_numpy_network():

@@ -7,8 +7,7 @@ import numpy as np
 import pytest
 
 from components.component import ComponentError
-from components.controller.loop import (CONTROLLER_INPUTS as INPUTS, closed_loop_step,
-                                        initialize_loop, macro_step_time)
+from components.controller.loop import closed_loop_step, initialize_loop, macro_step_time
 from components.controller.nmpc import Controller
 from components.controller.solver import STATUS_OK
 from components.plant import Plant

@@ -1,0 +1,48 @@
+"""Compare two runs' plant states: the first time they differ by more than a tolerance.
+
+    .venv/bin/python scripts/compare_runs.py runs/everyday runs/everyday_drake [--tolerance 1e-6]
+
+Reads DIR/results.csv of both (the plant's theta and theta_dot columns), prints the first macro
+step where any of them differs by more than the tolerance (rad, rad/s), and each run's summary
+outcome (fell, steps, treads up and down).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+from pathlib import Path
+
+COLUMNS = [f"plant.theta[{i}]" for i in range(1, 6)] + [f"plant.theta_dot[{i}]" for i in range(1, 6)]
+
+
+def first_divergence(a_dir: Path, b_dir: Path, tolerance: float):
+    """(time s, difference) of the first row differing by more than `tolerance`, or None."""
+    with open(a_dir / "results.csv", newline="") as fa, open(b_dir / "results.csv", newline="") as fb:
+        for row_a, row_b in zip(csv.DictReader(fa), csv.DictReader(fb)):
+            difference = max(abs(float(row_a[c]) - float(row_b[c])) for c in COLUMNS)
+            if difference > tolerance:
+                return float(row_a["time"]), difference
+    return None
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("a", type=Path)
+    parser.add_argument("b", type=Path)
+    parser.add_argument("--tolerance", type=float, default=1e-6)
+    args = parser.parse_args(argv)
+    for directory in (args.a, args.b):
+        s = json.loads((directory / "summary.json").read_text())
+        print(f"{directory}: fell {s['fell']} ({s['fall_reason']}), {s['steps']} steps, "
+              f"{s['stairs_ascended']} up, {s['stairs_descended']} down, "
+              f"min CoP margin {1e3 * s['min_zmp_margin_m']:.2f} mm")
+    found = first_divergence(args.a, args.b, args.tolerance)
+    print("states agree to the tolerance over the common rows" if found is None else
+          f"first difference > {args.tolerance:g} at t = {found[0]:.2f} s ({found[1]:.3g})")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
