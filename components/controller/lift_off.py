@@ -10,6 +10,11 @@ Rules (`NmpcSettings.lift_off_rule`):
   `lift_off_force_fraction` of the weight, or the COM is already ahead of the front ankle by
   `lift_off_com_offset_m` (a short step can leave the rear foot loaded while the COM leaves the
   support; default);
+* ``capture_point``: the ``rear_force`` rule, and the capture point (divergent component of
+  motion, x + xdot / omega with omega = sqrt(g / z) of the COM above the front ankle) at least
+  `lift_off_capture_margin_m` ahead of the front ankle: on the front foot alone the ankle torque
+  can only hold a capture point inside that foot (Pratt et al. 2006, Englsberger et al. 2015);
+  lifting off with it behind the front ankle stalls the robot there and it falls back;
 * ``com_ahead``: the COM is ahead of the front ankle by `lift_off_com_offset_m`;
 * ``duration``: double support has lasted `lift_off_duration_s`;
 * ``never``: the paper's (missing) rule: the robot stays in double support.
@@ -29,13 +34,25 @@ class DoubleSupportState:
     com_x_m: float  # relative to the rear ankle
     front_ankle_x_m: float  # relative to the rear ankle
     elapsed_s: float  # time in double support at the end of this step
+    com_vx_mps: float = 0.0  # the COM's horizontal velocity
+    com_height_m: float = 1.0  # the COM's height above the front ankle
+
+    @property
+    def capture_point_x_m(self) -> float:
+        """x + xdot / omega (relative to the rear ankle), omega = sqrt(g / z), g = 9.81 m/s^2."""
+        omega = (9.81 / max(self.com_height_m, 0.3)) ** 0.5
+        return self.com_x_m + self.com_vx_mps / omega
 
 
 def lift_off_requested(settings: NmpcSettings, state: DoubleSupportState) -> bool:
     rule = settings.lift_off_rule
+    rear_force = (state.rear_normal_force_n <= settings.lift_off_force_fraction * state.weight_n
+                  or state.com_x_m >= state.front_ankle_x_m + settings.lift_off_com_offset_m)
     if rule == "rear_force":
-        return (state.rear_normal_force_n <= settings.lift_off_force_fraction * state.weight_n
-                or state.com_x_m >= state.front_ankle_x_m + settings.lift_off_com_offset_m)
+        return rear_force
+    if rule == "capture_point":
+        return rear_force and (state.capture_point_x_m
+                               >= state.front_ankle_x_m + settings.lift_off_capture_margin_m)
     if rule == "com_ahead":
         return state.com_x_m >= state.front_ankle_x_m + settings.lift_off_com_offset_m
     if rule == "duration":

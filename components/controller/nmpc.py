@@ -225,7 +225,7 @@ class Nmpc:
             return out
         out = self._solve(DOUBLE_SUPPORT, theta, theta_dot, reading, model_p)
         total_ms = out.solve_ms
-        if self._lift_off_now(out, theta):
+        if self._lift_off_now(out, theta, theta_dot):
             # the plant lifts the rear foot at the start of this step and holds our torque in the
             # single support that follows: solve that OCP for the relabelled state
             new_theta, new_theta_dot = relabel(theta, theta_dot)
@@ -248,15 +248,17 @@ class Nmpc:
         mem["solve_ms"].append(total_ms)
         return out
 
-    def _lift_off_now(self, out: ControlOutput, theta) -> bool:
+    def _lift_off_now(self, out: ControlOutput, theta, theta_dot) -> bool:
         st = self.settings
         mem = self.memory
         if not out.plan:
             return st.lift_off_rule == "duration" and mem["dsp_elapsed"] >= st.lift_off_duration_s
         points = self.model.points(theta)
+        com_vx = float(self.model.com_velocity(theta, theta_dot)[0])
         state = DoubleSupportState(float(out.plan["force"][1, 0]), self.weight,
                                    float(points["com"][0]), float(points["ankle_swing"][0]),
-                                   mem["dsp_elapsed"])
+                                   mem["dsp_elapsed"], com_vx,
+                                   float(points["com"][1] - points["ankle_swing"][1]))
         return lift_off_requested(st, state)
 
     def _reading_after_lift_off(self, theta, reading: StairReading) -> StairReading:

@@ -94,6 +94,24 @@ class SwingGeometry:
         landing = bound * over_destination - ydot + relax * (1.0 - switch)
         return ca.vertcat(horizontal_low, horizontal_high, lift, landing, cap)
 
+    def landing_funnel(self, swing_ankle, swing_velocity, terrain):
+        """Two rows >= 0 that make the foot come down steeply onto its destination tread: over it
+        (heel past dest_lo) and within `landing_funnel_height_m` of its surface, the heel's
+        horizontal speed is bounded by `landing_free_speed_mps` times its height fraction plus
+        `landing_velocity_ratio` times its descent speed, so at touchdown |xdot| <= ratio (-zdot).
+        A foot landing while sliding forward gives an impact impulse outside the friction cone
+        (the pinned map (4) stops the foot in one instant; docs/nmpc.md, landing funnel)."""
+        st = self.settings
+        eps = st.smoothing_m
+        x_e, y_e = swing_ankle[0], swing_ankle[1]
+        xdot, ydot = swing_velocity[0], swing_velocity[1]
+        fraction = smooth_min(smooth_max((y_e - terrain["dest_z"]) / st.landing_funnel_height_m,
+                                         0.0, 0.05), 1.0, 0.05)
+        over = logistic(x_e - terrain["dest_lo"], st.switch_width_m)
+        bound = (st.landing_free_speed_mps * (1.0 - over * (1.0 - fraction))
+                 + st.landing_velocity_ratio * smooth_max(-ydot, 0.0, eps))
+        return ca.vertcat(bound - xdot, bound + xdot)
+
     def point_clearance(self, point, z_tread, x_low, x_high, height=0.0):
         """>= 0 when `point` is `height` above the tread [x_low, x_high] x {z_tread} or beside it
         (by the edge margin): smax(z - z_t - height, x_low - m - x, x - x_high - m)."""
@@ -117,23 +135,27 @@ class SwingGeometry:
         x_at = ankle[0] + (knee[0] - ankle[0]) * (corner_z - ankle[1]) / rise
         return smooth_max(corner_x - st.edge_margin_m - x_at, ankle[1] - corner_z, st.smoothing_m)
 
-    def landing_clearance(self, heel, toe, z_tread, x_low, x_high):
+    def landing_clearance(self, heel, toe, z_tread, x_low, x_high, sweep=0.0):
         """Rows >= 0 that keep the landing on the destination tread: within `edge_margin_m` of its
         near edge (riser or nose, at x_low) the heel and the toe must be `landing_height_m` above
         its surface (so the foot neither lands on the edge nor short of it), and the toe may come
         that low only behind its far end (x_high) by the margin. Away from these zones the
         destination tread does not constrain the foot (the predicted foot may pass below its
-        surface: that is the touchdown)."""
+        surface: that is the touchdown).
+
+        `sweep` (m, >= 0) widens the zone past the edge: the distance the foot moves forward in one
+        interval, so that two nodes on either side of the zone cannot hide a path through the
+        edge (the rows hold at the nodes only)."""
         st = self.settings
         eps, m, h = st.smoothing_m, st.edge_margin_m, st.landing_height_m
         rows = []
         for point in (heel, toe):
-            outside_edge = smooth_max(x_low - m - point[0], point[0] - x_low - m, eps)
+            outside_edge = smooth_max(x_low - m - point[0], point[0] - x_low - m - sweep, eps)
             rows.append(smooth_max(point[1] - z_tread - h, outside_edge, eps))
         rows.append(smooth_max(toe[1] - z_tread - h, x_high - m - toe[0], eps))
         return rows
 
-    def swing_clearances(self, swing_ankle, swing_knee, terrain):
+    def swing_clearances(self, swing_ankle, swing_knee, terrain, swing_velocity=None):
         """Rows >= 0: the swing heel and toe above (or beside) the three obstacle treads, above or
         inside the destination tread (so the whole foot lands on it), and the swing shank behind
         the up-step corners (14); (15), the nose of a down step, is the obstacle row of the tread
@@ -152,8 +174,11 @@ class SwingGeometry:
                 height = 0.0 if i == 1 else self.settings.obstacle_clearance_m * logistic(
                     point[0], self.settings.switch_width_m)
                 rows.append(self.point_clearance(point, z, lo, hi, height))
+        sweep = 0.0
+        if self.settings.swept_edge_zone and swing_velocity is not None:
+            sweep = smooth_max(swing_velocity[0], 0.0, self.settings.smoothing_m) * self.settings.dt
         rows += self.landing_clearance(heel, toe, terrain["dest_z"], terrain["dest_lo"],
-                                       terrain["dest_hi"])
+                                       terrain["dest_hi"], sweep)
         for cx, cz in (("corner1_x", "corner1_z"), ("corner2_x", "corner2_z")):
             rows.append(self.shank_corner_clearance(swing_ankle, swing_knee, terrain[cx],
                                                     terrain[cz]))
