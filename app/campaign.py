@@ -182,7 +182,7 @@ def run_scenario(task) -> dict:
         from biped_cosim.cosim.run import run_system
         overrides = {**scenario.overrides, **extra_overrides}
         result = run_system(CONFIGS / scenario.config, directory, overrides,
-                            stop_time=scenario.stop_time, progress=False, plots=False)
+                            stop_time=scenario.stop_time, progress=False, plots=None)
         summary = result.summary
         columns = _columns(result.results_csv, ("time", "controller.solve_time_ms", "plant.phase"))
         solves = [float(v) for v in columns["controller.solve_time_ms"][1:] if v not in ("", "nan")]

@@ -112,10 +112,13 @@ def run_system(config: "str | Path | Mapping[str, Any] | SystemConfig | System",
     observers: objects with `observe(master)`, called at every communication point after the row
         is written (e.g. to collect values in memory).
     Raises ConfigError (invalid config: nothing ran), RunDirectoryError (the output directory is
-    unusable or another run holds it: nothing ran), RunInterrupted (a signal; results written).
+    unusable or another run holds it: nothing ran), TypeError (`plots` neither callable nor None:
+    nothing ran), RunInterrupted (a signal; results written).
     """
     if engine not in ENGINES:
         raise EngineNotAvailableError(f'unknown engine "{engine}"; choose native or libcosim')
+    if plots is not None and not callable(plots):
+        raise TypeError(f"run_system: plots must be a callable plots(DIR) or None, got {plots!r}")
     if isinstance(config, System):
         system = config
         if overrides or stop_time is not None:

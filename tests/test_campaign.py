@@ -64,6 +64,15 @@ def test_a_failing_run_is_recorded_not_raised(tmp_path):
     assert record["fall_category"] == "error" and "no_such_config" in record["error"]
 
 
+def test_a_campaign_run_draws_no_plots_and_records_no_plotting_error(tmp_path):
+    scenario = Scenario("random", "oscillator", "examples/oscillator_pd.toml", {}, 0.3)
+    record = campaign.run_scenario((scenario, str(tmp_path), {}, False))
+    assert record["status"] == "completed" and record["error"] is None
+    assert "plots" not in record["summary"]     # before: {"error": "TypeError: False is not ..."}
+    summary_json = tmp_path / "runs" / "random" / "oscillator" / "summary.json"
+    assert "plots" not in json.loads(summary_json.read_text())
+
+
 def test_the_campaign_writes_every_run_as_it_comes_and_the_table(tmp_path, monkeypatch):
     def fake(task):
         scenario = task[0]

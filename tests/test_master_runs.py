@@ -162,6 +162,13 @@ def test_an_unknown_engine_is_refused(tmp_path):
         run_system(OSCILLATOR, tmp_path, engine="fast")
 
 
+def test_plots_that_is_neither_callable_nor_none_is_refused_before_anything_runs(tmp_path):
+    # before: the run went ahead and summary.json carried "plots": {"error": "TypeError: ..."}
+    with pytest.raises(TypeError, match="plots must be a callable.*got False"):
+        run_system(OSCILLATOR, tmp_path / "out", plots=False)
+    assert not (tmp_path / "out" / "summary.json").exists()
+
+
 def test_failing_summary_and_terminate_are_recorded_and_the_others_still_terminated(
         tmp_path, monkeypatch, terminated):
     from biped_cosim.components import examples
