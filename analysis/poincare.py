@@ -31,6 +31,7 @@ from typing import Any, Callable
 import numpy as np
 
 from biped_cosim.cosim.clock import to_seconds
+from biped_cosim.cosim.parallel import ClusterError, map_tasks
 
 STATE_NAMES = (tuple(f"theta[{i}]" for i in range(1, 6))
                + tuple(f"theta_dot[{i}]" for i in range(1, 6)))
@@ -265,44 +266,12 @@ def return_map(loop: ClosedLoop, snapshot: tuple, state: np.ndarray,
 
 
 def _map_walks(tasks, jobs: int, scheduler: str | None):
-    """The walks' results as they finish: in this process (jobs 1), a local process pool (jobs
-    > 1), or a Dask cluster (`scheduler`: its address, e.g. "tcp://10.0.0.5:8786", or "local"
-    for a LocalCluster of `jobs` workers). Every worker must have this project installed."""
-    if scheduler:
-        try:
-            from dask.distributed import Client, LocalCluster, as_completed
-        except ImportError as error:
-            raise AnalysisError(f"--scheduler {scheduler}: Dask is not installed "
-                                f"(pip install 'dask[distributed]'): {error}") from None
-        cluster = None
-        try:
-            if scheduler == "local":
-                cluster = LocalCluster(n_workers=max(jobs, 1), threads_per_worker=1,
-                                       processes=True, dashboard_address=None)
-                client = Client(cluster)
-            else:
-                client = Client(scheduler, timeout=30)
-        except (OSError, TimeoutError) as error:
-            if cluster is not None:
-                cluster.close()
-            raise AnalysisError(f"--scheduler {scheduler}: cannot reach the Dask scheduler: "
-                                f"{error}") from None
-        try:
-            futures = client.map(_one_walk, tasks, pure=False)
-            for future in as_completed(futures):
-                yield future.result()
-        finally:
-            client.close()
-            if cluster is not None:
-                cluster.close()
-        return
-    if jobs > 1:
-        import multiprocessing
-        with multiprocessing.get_context("spawn").Pool(jobs) as pool:
-            yield from pool.imap_unordered(_one_walk, tasks)
-        return
-    for task in tasks:
-        yield _one_walk(task)
+    """The walks' results as they finish: here (jobs 1), on `jobs` local processes or on a Dask
+    cluster (`scheduler`: an address or "local"; biped_cosim.cosim.parallel.map_tasks)."""
+    try:
+        yield from map_tasks(_one_walk, tasks, jobs, scheduler)
+    except ClusterError as error:
+        raise AnalysisError(str(error)) from None
 
 
 def run_poincare(config, walks: int = 50, overrides=(), settings: PoincareSettings | None = None,

@@ -52,6 +52,8 @@ import traceback
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+from biped_cosim.cosim.parallel import map_tasks
+
 ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = ROOT / "configs"
 
@@ -395,61 +397,14 @@ def markdown(tables: list[dict], header: str = "") -> str:
 
 
 # -- running many -----------------------------------------------------------------------------
-def _map_local(tasks, jobs: int):
-    if jobs <= 1:
-        for task in tasks:
-            yield run_scenario(task)
-        return
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor, as_completed
-    pool = ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn"))
-    try:
-        futures = {pool.submit(run_scenario, task): task for task in tasks}
-        yield from _collect(futures, as_completed)
-    except BaseException:  # Ctrl-C / SIGTERM: stop the workers too (the lines written stay)
-        for process in list(getattr(pool, "_processes", {}).values()):
-            process.terminate()
-        pool.shutdown(wait=False, cancel_futures=True)
-        raise
-    pool.shutdown()
-
-
-def _collect(futures, as_completed):
-    """Each future's record as it finishes; a dead worker's run is recorded as failed."""
-    for future in as_completed(futures):
-        try:
-            yield future.result()
-        except Exception as error:  # noqa: BLE001 - a dead worker: record the run as failed
-            scenario = futures[future][0]
-            record = {"family": scenario.family, "name": scenario.name,
-                      "scenario": asdict(scenario), "status": "error",
-                      "error": f"worker failed: {type(error).__name__}: {error}",
-                      "summary": {}, "solve_ms": [], "phase_at_push": None, "wall_s": 0.0}
-            record.update(judge(scenario, record))
-            yield record
-
-
-def _map_dask(tasks, jobs: int, scheduler: str):
-    try:
-        from dask.distributed import Client, LocalCluster, as_completed
-    except ImportError as error:
-        raise RuntimeError(f"--scheduler {scheduler}: Dask is not installed "
-                           f"(pip install 'dask[distributed]'): {error}") from None
-    cluster = None
-    if scheduler == "local":
-        cluster = LocalCluster(n_workers=max(jobs, 1), threads_per_worker=1, processes=True,
-                               dashboard_address=None)
-        client = Client(cluster)
-    else:
-        client = Client(scheduler, timeout=30)
-    try:
-        futures = client.map(run_scenario, tasks, pure=False)
-        for future in as_completed(futures):
-            yield future.result()
-    finally:
-        client.close()
-        if cluster is not None:
-            cluster.close()
+def _worker_failed(task, error: Exception) -> dict:
+    """The record of a run whose worker died (run_scenario itself never raises)."""
+    scenario = task[0]
+    record = {"family": scenario.family, "name": scenario.name, "scenario": asdict(scenario),
+              "status": "error", "error": f"worker failed: {type(error).__name__}: {error}",
+              "summary": {}, "solve_ms": [], "phase_at_push": None, "wall_s": 0.0}
+    record.update(judge(scenario, record))
+    return record
 
 
 def run_campaign(out_dir, families=FAMILIES, count: int | None = None, quick: bool = False,
@@ -467,7 +422,7 @@ def run_campaign(out_dir, families=FAMILIES, count: int | None = None, quick: bo
     records = []
     say(f"campaign: {len(tasks)} runs ({', '.join(families)}) with "
         f"{'dask ' + scheduler if scheduler else f'{jobs} local processes'}; overrides {overrides}")
-    mapper = _map_dask(tasks, jobs, scheduler) if scheduler else _map_local(tasks, jobs)
+    mapper = map_tasks(run_scenario, tasks, jobs, scheduler, on_failure=_worker_failed)
     with open(out / "runs.jsonl", "w") as lines:
         for record in mapper:
             records.append(record)
