@@ -212,36 +212,10 @@ def run_scenario(task) -> dict:
 
 
 # -- judging a run --------------------------------------------------------------------------
-FALL_CATEGORIES = (
-    ("error", ("run error",)),
-    ("numerical failure", ("numerical failure",)),
-    ("released rear foot came down", ("released rear foot",)),
-    ("impact: rear foot inconsistent", ("neither pinned nor released",)),
-    ("lift-off request presses foot down", ("lift-off requested",)),
-    ("touchdown impulse pulls", ("would have to pull",)),
-    ("touchdown impulse slips", ("outside the friction cone",)),
-    ("heel short of tread", ("heel short of the tread", "heel off the tread")),
-    ("toe past tread end", ("toe past the tread", "too little of the sole")),
-    ("toe hit riser", ("toe hit the riser",)),
-    ("landing off tread", ("not on the tread", "swing foot (sole at z=")),
-    ("front foot lift (DS)", ("front foot would lift",)),
-    ("stance foot lift", ("would lift off the ground",)),
-    ("slip", ("would slip",)),
-    ("tip over heel", ("past its heel",)),
-    ("tip over toe", ("past its toe",)),
-    ("hip too low", ("hip too low",)),
-    ("swing foot hit terrain", ("swing foot (sole",)),
-    ("link collision", ("collision",)),
-)
-
-
 def fall_category(reason: str | None) -> str:
-    """A short class of a fall reason (the histogram's bins)."""
-    text = reason or ""
-    for category, needles in FALL_CATEGORIES:
-        if any(needle in text for needle in needles):
-            return category
-    return "other"
+    """The histogram bin of a fall reason: the plant's class of it (components.plant.FALL_CODES)."""
+    from biped_cosim.components.plant import fall_class
+    return fall_class(reason or "")[1]
 
 
 def judge(scenario: Scenario, record: dict) -> dict:

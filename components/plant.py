@@ -245,21 +245,55 @@ OUTPUT_PORTS = (
          "see FALL_CODES", terminal=True),
 )
 
-#: fall_code: the first rule whose words are in fall_reason (docs/fmus.md has the table).
+#: The classes of fall reasons, (fall_code, label, words): the first row with one of its words in
+#: fall_reason gives the label (the campaign's bins) and, if it has one, the code (the fall_code
+#: output, docs/fmus.md); a row of code None leaves the code to the next matching row's.
 FALL_CODES = (
-    (20, "numerical failure"), (11, "lift-off requested"), (1, "would tip"),
-    (4, "front foot would lift"), (2, "would lift off"), (5, "front foot would slip"),
-    (3, "would slip"), (6, "hip too low"), (9, "landed"), (9, "touched down"),
-    (10, "touchdown impulse"), (7, "swing foot"), (8, "collision"),
+    (20, "numerical failure", ("numerical failure",)),
+    (None, "released rear foot came down", ("released rear foot",)),
+    (None, "impact: rear foot inconsistent", ("neither pinned nor released",)),
+    (11, "lift-off request presses foot down", ("lift-off requested",)),
+    (10, "touchdown impulse pulls", ("would have to pull",)),
+    # code None: "the foot would slip at impact" in it gives 3 below (docs/fmus.md says 10)
+    (None, "touchdown impulse slips", ("outside the friction cone",)),
+    (9, "heel short of tread", ("heel short of the tread", "heel off the tread")),
+    (9, "toe past tread end", ("toe past the tread", "too little of the sole")),
+    (7, "toe hit riser", ("toe hit the riser",)),
+    (9, "landing off tread", ("not on the tread",)),
+    (7, "landing off tread", ("swing foot (sole at z=",)),
+    (4, "front foot lift (DS)", ("front foot would lift",)),
+    (2, "stance foot lift", ("would lift off the ground",)),
+    (5, "slip", ("front foot would slip",)),
+    (3, "slip", ("would slip",)),
+    (1, "tip over heel", ("past its heel",)),
+    (1, "tip over toe", ("past its toe",)),
+    (6, "hip too low", ("hip too low",)),
+    (7, "swing foot hit terrain", ("swing foot (sole",)),
+    (8, "link collision", ("collision",)),
+    # wider words: a reason worded in some other way than today's
+    (1, "tip over", ("would tip",)),
+    (2, "stance foot lift", ("would lift off",)),
+    (9, "landing off tread", ("landed", "touched down")),
+    (10, "touchdown impulse", ("touchdown impulse",)),
+    (7, "swing foot hit terrain", ("swing foot",)),
 )
 FALL_CODE_OTHER = 99
 
 
+def fall_class(reason: str) -> tuple[int, str]:
+    """(fall_code, label) of a fall reason (FALL_CODES; FALL_CODE_OTHER, "other" if unknown)."""
+    label = None
+    for code, name, words in FALL_CODES:
+        if any(word in reason for word in words):
+            label = label or name
+            if code is not None:
+                return code, label
+    return FALL_CODE_OTHER, label or "other"
+
+
 def fall_code(fallen: bool, reason: str) -> int:
     """The number of a fall reason (FALL_CODES; 0 when not fallen, FALL_CODE_OTHER if unknown)."""
-    if not fallen:
-        return 0
-    return next((code for code, words in FALL_CODES if words in reason), FALL_CODE_OTHER)
+    return fall_class(reason)[0] if fallen else 0
 
 
 def make_backend(name: str, robot: RobotParameters, terrain: Terrain, checks: CheckSettings,

@@ -57,6 +57,39 @@ def test_fall_reasons_fall_into_named_bins():
     assert fall_category("something new") == "other"
 
 
+#: fall reasons of docs/data_campaign_before_random_full.json and the bins it gave them
+CAMPAIGN_REASONS = {
+    "touchdown impulse outside the friction cone: |P_x| = 2.152 N.s > mu P_z = 1.378 N.s (the "
+    "foot would slip at impact) at x=2.0343 m, t=5.1476 s": "touchdown impulse slips",
+    "swing foot landed with its heel short of the tread at z=0.5798 m (heel x=0.9907 m, tread "
+    "starts at x=1.1523 m): the sole rests on the stair edge at t=2.5453 s": "heel short of tread",
+    "swing foot's toe hit the riser at x=2.2144 m (the tread beyond it at z=0.6223 m is above "
+    "the sole at z=0.5176 m) at t=5.0339 s": "toe hit riser",
+    "rear (stance) foot would slip: |F_x| = 139.8 N > mu F_z = 138.8 N at x=4.1934 m at "
+    "t=16.4002 s": "slip",
+    "front foot would slip: |F_x| = 27.3 N > mu F_z = 26.3 N at x=2.6205 m at t=8.3650 s": "slip",
+    "front foot would lift in double support: normal force -19.06 N <= 0 at x=3.8723 m at "
+    "t=12.4489 s (also violated: front_friction)": "front foot lift (DS)",
+    "swing leg collision: the swing shank (from (2.3720, 1.2722) to (2.1126, 0.7986) m) hit the "
+    "tread at z=0.7987 m (x in [2.0824, 3.3551] m) at t=6.9993 s": "link collision",
+    "hip too low: 0.6000 m above the stance tread < min_hip_height 0.6000 m at t=5.8665 s":
+        "hip too low",
+}
+
+
+def test_the_campaign_bins_falls_by_the_plants_classes():
+    from biped_cosim.components.plant import fall_class, fall_code
+    for reason, category in CAMPAIGN_REASONS.items():
+        assert fall_category(reason) == fall_class(reason)[1] == category, reason
+    relanded = ("released rear foot came back down: swing foot landed with its heel short of the "
+                "tread at z=0.2 m at t=1 s")
+    assert fall_category(relanded) == "released rear foot came down"
+    assert fall_code(True, relanded) == 9          # the code is the landing's
+    assert fall_category("numerical failure: the state is not finite at t=1 s") == (
+        "numerical failure")
+    assert fall_category(None) == "other"
+
+
 def test_a_failing_run_is_recorded_not_raised(tmp_path):
     scenario = Scenario("random", "broken", "no_such_config.toml", {}, 0.3)
     record = campaign.run_scenario((scenario, str(tmp_path), {}, False))
