@@ -254,8 +254,7 @@ FALL_CODES = (
     (None, "impact: rear foot inconsistent", ("neither pinned nor released",)),
     (11, "lift-off request presses foot down", ("lift-off requested",)),
     (10, "touchdown impulse pulls", ("would have to pull",)),
-    # code None: "the foot would slip at impact" in it gives 3 below (docs/fmus.md says 10)
-    (None, "touchdown impulse slips", ("outside the friction cone",)),
+    (10, "touchdown impulse slips", ("outside the friction cone",)),
     (9, "heel short of tread", ("heel short of the tread", "heel off the tread")),
     (9, "toe past tread end", ("toe past the tread", "too little of the sole")),
     (7, "toe hit riser", ("toe hit the riser",)),

@@ -411,6 +411,8 @@ def test_fall_codes_are_stable_numbers_of_the_fall_reasons():
         "static collision: the swing shank (from (0, 0) to (1, 1))": 8,
         "swing foot landed with its heel short of the tread at z=0.15 m": 9,
         "touchdown impulse would have to pull on the ground: P_z = -1 N.s < 0": 10,
+        "touchdown impulse outside the friction cone: |P_x| = 2.296 N.s > mu P_z = 0.9848 N.s "
+        "(the foot would slip at impact) at x=1.1602 m, t=2.6552 s": 10,
         "numerical failure: the state is not finite at t=1.0 s": 20,
         "something new": 99,
     }
