@@ -328,11 +328,12 @@ class OcpConstruction:
                                                             st.smoothing_m))
         if k == self.N and st.terminal_capture_margin_m > -1.0:
             self.terminal_capture_row(points, com_vx)
-        ahead, height = self.ocp.foothold_error(self.q[k], self.v[k], self.p, terrain)
+        ahead, height, ahead_final = self.ocp.foothold_error(self.q[k], self.v[k], self.p,
+                                                             terrain)
         if k == self.N:  # the heel should be at (or ahead of) its target at the horizon's end
             self.progress.append(ca.sqrt(par["w_f"]) * smooth_max(-ahead, 0.0, st.smoothing_m))
-        # touchdown: t_k >= the heel's height above the destination once past the target
-        past_target = logistic(ahead, st.switch_width_m)
+        # touchdown: t_k >= the heel's height above the destination once past the foothold
+        past_target = logistic(ahead_final, st.switch_width_m)
         self.add("touchdown_slack", self.slack_td[k - 1] - past_target * height, 0.0, np.inf, k)
 
     def terminal_capture_row(self, points, com_vx) -> None:

@@ -31,6 +31,9 @@ TERRAIN_NAMES = (
     "target_min",  # the foothold target is at least this (relative x; -10: no bound)
     "swing_room",  # descending: (12)'s lower bound fades over this distance before the window's end
     "w_torso_sqrt",  # sqrt of the weight of the squared torso velocity at every node (paper: 0)
+    # the step planner (step_planner.py): 1 = its foothold replaces the capture-point target;
+    # the heel's foothold and where it should be at the horizon's end (relative x)
+    "planned", "foothold_x", "progress_x",
 )
 
 
