@@ -171,23 +171,18 @@ def test_converged_solvers_agree_and_rti_stays_close(ssp):
 
 def test_descending_terrain_parameters():
     """Aiming at a tread 0.2 m lower: the hip band stays above the single-support floor (never at
-    the plant's 0.6 m fall height), and beta_min of (12) is descending_beta_min; on the level the
-    Table-2 beta_min."""
-    settings = NmpcSettings(descending_beta_min=1.0)
+    the plant's 0.6 m fall height); (12)'s lower bound follows the setting beta_min (Table 2: 4)."""
+    settings = NmpcSettings()
     view = TerrainView(settings)
     reading = StairReading(0.0, 0.6, 0.6, 0.3, 0.4, 0.3, 0.35)
     view.update(reading)
     down = view.parameters(reading, 0.6, 1.0, None, "ahead")
     assert down["dest_z"] == pytest.approx(-0.2)
     assert down["hip_low"] >= settings.single_support_hip_floor_m - 1e-12
-    assert down["beta_min"] == 1.0
-    level = view.parameters(reading, 0.6, 1.0, None, "here")
-    assert level["beta_min"] == settings.beta_min == 4.0
-    # (12)'s lower bound follows the terrain's beta_min
-    geometry = SwingGeometry(settings, 0.2)
+    assert settings.beta_min == 4.0
     terrain = {"y_start": 0.0, "dest_z": 0.0, "h_apex": 0.06, "dest_lo": 0.0}
-    row = lambda beta: float(geometry.velocity_envelopes(
-        ca.DM((-0.2, 0.06)), ca.DM((0.5, 0.9)), 0.3, {**terrain, "beta_min": beta})[0])
+    row = lambda beta: float(SwingGeometry(NmpcSettings(beta_min=beta), 0.2).velocity_envelopes(
+        ca.DM((-0.2, 0.06)), ca.DM((0.5, 0.9)), 0.3, terrain)[0])
     assert row(4.0) < 0.0 < row(1.0)
 
 
@@ -227,8 +222,7 @@ def test_descending_swing_rule():
     assert down["swing_room"] == settings.descending_swing_room_m > 0.0
     assert level["x_switch"] == level["swing_v_floor"] == level["swing_room"] == 0.0
     geometry = SwingGeometry(settings, 0.2)
-    terrain = {"y_start": 0.0, "dest_z": -0.2, "h_apex": 0.06, "dest_lo": 0.3, "dest_hi": 0.65,
-               "beta_min": 4.0}
+    terrain = {"y_start": 0.0, "dest_z": -0.2, "h_apex": 0.06, "dest_lo": 0.3, "dest_hi": 0.65}
     rows = lambda ankle, velocity, vx, extra: np.array(geometry.velocity_envelopes(
         ca.DM(ankle), ca.DM(velocity), vx, {**terrain, **extra})).ravel()
     # over the stance tread, ahead of the stance ankle, rising: the paper's switch (at x_b) forbids
@@ -283,24 +277,6 @@ def test_narrow_tread_landing_window():
     low, high = TerrainView(NmpcSettings(narrow_tread_centering=False)).landing_windows(
         reading)["ahead"]
     assert high < low
-
-
-def test_torso_rate_weight_parameter():
-    """The torso damping weight is an NLP parameter: sqrt(torso_rate_weight) on the level, replaced
-    by sqrt(ascending_torso_rate_weight) while stepping up; both 0 by default (the paper's cost)."""
-    from biped_cosim.components.controller.nmpc import Nmpc
-    w = LAYOUT.slices["w_torso_sqrt"]
-    up = StairReading(0.0, 0.2, 0.2, 0.35, 0.4, 0.35, 0.3)
-    level = StairReading(0.0, 0.0, 0.0, 50.0, 0.0, 50.0, 1000.0)
-    nmpc = Nmpc(NmpcSettings(jit=False))
-    assert nmpc.parameters(MID_STANCE, MID_STANCE_RATE, SINGLE_SUPPORT, level,
-                           swing_start_z=0.0)[w][0] == 0.0
-    nmpc = Nmpc(NmpcSettings(jit=False, torso_rate_weight=100.0, ascending_torso_rate_weight=4.0))
-    assert nmpc.parameters(MID_STANCE, MID_STANCE_RATE, SINGLE_SUPPORT, level,
-                           swing_start_z=0.0)[w][0] == pytest.approx(10.0)
-    nmpc.reset()
-    assert nmpc.parameters(MID_STANCE, MID_STANCE_RATE, SINGLE_SUPPORT, up,
-                           swing_start_z=0.0)[w][0] == pytest.approx(2.0)
 
 
 def test_descending_rear_corner_release_and_y0():

@@ -148,10 +148,6 @@ class Nmpc:
         from_below = (phase == SINGLE_SUPPORT and swing_start_z is not None
                       and swing_start_z < reading.stance_z - 1e-3)
         front_higher = phase == DOUBLE_SUPPORT and front_z is not None and front_z > 1e-3
-        if terrain["dest_z"] > 1e-3 or from_below or front_higher:
-            # a step up aimed at, just taken, or under way in double support: slower
-            terrain["v_ref"] *= st.ascending_velocity_factor
-            terrain["w_torso_sqrt"] = float(np.sqrt(st.ascending_torso_rate_weight))
         low = np.deg2rad(np.array(st.theta_min_deg, dtype=float))
         high = np.deg2rad(np.array(st.theta_max_deg, dtype=float))
         if terrain["dest_z"] < -1e-3:  # stepping down: the stance shank may lean further
@@ -349,12 +345,7 @@ class Nmpc:
             if status not in (STATUS_FAILED, STATUS_LATE):
                 status = STATUS_FAILED
         if st.torque_projection:
-            lift = phase == SINGLE_SUPPORT and bool(P[LAYOUT.slices["lift_flag"]][0] > 0.5)
-            td_map = None
-            if phase == SINGLE_SUPPORT and self._near_touchdown(theta, P, 0.02):
-                td_map = np.asarray(P[LAYOUT.slices["touchdown"]])[:24]
-            u, changed = self.projection.project(u, theta, theta_dot, phase, lift, td_map)
-            mem["projections"] = mem.get("projections", 0) + int(changed)
+            u = self._project(u, theta, theta_dot, phase, P)
         u = np.clip(u, -st.torque_limit_nm, st.torque_limit_nm)
         mem["last_u"] = u.tolist()
         mem["phase"], mem["stance_x"] = phase, reading.stance_x
@@ -363,6 +354,16 @@ class Nmpc:
         cost = plan["cost"] if plan is not None else float("nan")
         lyapunov = plan["lyapunov"] if plan is not None else float("nan")
         return ControlOutput(u, False, status, result.time_ms, cost, lyapunov, plan or {})
+
+    def _project(self, u, theta, theta_dot, phase: int, P) -> np.ndarray:
+        """`u` projected onto the OCP's own constraints at the measured state (safety.py)."""
+        lift = phase == SINGLE_SUPPORT and bool(P[LAYOUT.slices["lift_flag"]][0] > 0.5)
+        td_map = None
+        if phase == SINGLE_SUPPORT and self._near_touchdown(theta, P, 0.02):
+            td_map = np.asarray(P[LAYOUT.slices["touchdown"]])[:24]
+        u, changed = self.projection.project(u, theta, theta_dot, phase, lift, td_map)
+        self.memory["projections"] = self.memory.get("projections", 0) + int(changed)
+        return u
 
     def _plan(self, ocp: PhaseOcp, w, P) -> dict:
         names = ocp.evaluate.name_out()

@@ -73,9 +73,6 @@ class PhaseOcp:
         com_v = self.model.com_jacobian(q, p) @ v
         omega = ca.sqrt(p[PARAMETER_LAYOUT["gravity"]] / ca.fmax(com[1], 0.3))
         target = com[0] + com_v[0] / omega + terrain["xi_offset"]
-        if "target_min" in terrain:  # before a step down: the last stance foot up to the nose
-            target = ca.if_else(terrain["target_min"] > -5.0,
-                                smooth_max(target, terrain["target_min"], eps), target)
         low = terrain["dest_lo"] + 2 * self.settings.edge_margin_m
         high = terrain["dest_hi"] - self.foot_length - 2 * self.settings.edge_margin_m
         if self.settings.narrow_tread_centering:

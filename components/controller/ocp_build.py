@@ -315,17 +315,12 @@ class OcpConstruction:
 
     def progress_terms(self, k: int, points, com_vx, terrain: dict) -> None:
         """The least-squares terms that make the robot walk (each weight a parameter, 0 = the
-        paper): COM velocity reference, torso damping, the hip target (descending), the foothold
-        at the horizon's end, and the touchdown slack once the heel is past its target."""
+        paper): COM velocity reference, the foothold at the horizon's end, and the touchdown slack
+        once the heel is past its target."""
         st, par = self.st, self.par
-        factor = st.terminal_weight_factor if k == self.N else 1.0
-        self.progress.append(ca.sqrt(par["w_v"] * factor) * (com_vx - par["v_ref"]))
-        self.progress.append(par["w_torso_sqrt"] * self.v[k][2])  # torso damping (the paper: 0)
+        self.progress.append(ca.sqrt(par["w_v"]) * (com_vx - par["v_ref"]))
         if self.double:
             return
-        hip = points[:, 1]
-        self.progress.append(par["w_hip_sqrt"] * smooth_max(hip[1] - par["hip_target"], 0.0,
-                                                            st.smoothing_m))
         if k == self.N and st.terminal_capture_margin_m > -1.0:
             self.terminal_capture_row(points, com_vx)
         ahead, height = self.ocp.foothold_error(self.q[k], self.v[k], self.p, terrain)

@@ -24,13 +24,9 @@ TERRAIN_NAMES = (
     "w_td",  # the touchdown term: linear in the swing heel's height above the destination
     "lift_flag",  # 1: the swing foot rests on its tread now (it may not be pressed into it)
     "td_enable",  # 1: the touchdown-compatibility rows are on (smoothly, as the heel nears it)
-    "beta_min",  # beta_min of (12) for this step (descending_beta_min aiming at a lower tread)
     "x_switch",  # where the lift and landing halves of (12)-(13) switch (0: the stance ankle x_b)
     "swing_v_floor",  # (12) uses max(v_COM, this) (descending; 0: the paper's (12))
-    "hip_target", "w_hip_sqrt",  # descending: sqrt of the weight pulling the hip down to hip_target
-    "target_min",  # the foothold target is at least this (relative x; -10: no bound)
     "swing_room",  # descending: (12)'s lower bound fades over this distance before the window's end
-    "w_torso_sqrt",  # sqrt of the weight of the squared torso velocity at every node (paper: 0)
 )
 
 

@@ -52,16 +52,6 @@ class NmpcSettings:
     torso_margin_deg: float = parameter_field(
         0.3, "deg", "the torso bound (10) is tightened by this much in the prediction, because the "
         "plant moves between the nodes (paper: 0)", 0.0, 3.0)
-    torso_rate_weight: float = parameter_field(
-        0.0, "s^2/rad^2", "weight of the squared torso angular velocity at every predicted node "
-        "(damps the torso's swing from one bound of (10) to the other, which a touchdown then "
-        "carries past the bound). Off: 100 made up1, updown10, down15, down20, torso_flat strict "
-        "successes but every randdown fell at its first step down from other first-riser "
-        "positions (docs/nmpc.md); 1000 broke flat ground; the paper: 0, no such term", 0.0)
-    ascending_torso_rate_weight: float = parameter_field(
-        0.0, "s^2/rad^2", "replaces torso_rate_weight while a step up is aimed at, just taken, or "
-        "under way in double support (0: no torso damping there, as in the paper; 100 with the "
-        "touchdown torso margin: 69 vs 68 random treads up over two offsets, updown10 worse)", 0.0)
     touchdown_torso_margin_deg: float = parameter_field(
         0.5, "deg", "the torso rows of the touchdown-compatibility block (the torso's angle plus "
         "torso_lookahead_s times its post-impact velocity) use the bound (10) tightened by this: "
@@ -88,10 +78,6 @@ class NmpcSettings:
                                    0.0)
     beta_min: float = parameter_field(4.0, "1", "beta_min of the horizontal swing envelope (12); "
                                       "Table 2: 4", 0.0)
-    descending_beta_min: float = parameter_field(
-        4.0, "1", "beta_min of (12) while the swing foot aims at a lower tread (descending, the "
-        "foot must come down 0.2 m over a tread while (12) drives it forward at >= beta_min v_COM: "
-        "docs/nmpc.md); 4 is Table 2", 0.0)
     beta_max: float = parameter_field(15.0, "1", "beta_max of (12); Table 2: 15", 0.0)
     swing_apex_m: float = parameter_field(
         0.06, "m", "H_m of (12)-(13) is this much above the higher of the two treads the swing "
@@ -160,10 +146,6 @@ class NmpcSettings:
         0.7, "1", "v_ref is multiplied by this while a lower tread is ahead or aimed at, or the "
         "swing foot leaves a higher tread (descending, the COM must not pass the stance toe before "
         "the foot is down; 1: the same v_ref everywhere)", 0.0, 2.0)
-    descending_skip_short_step: bool = parameter_field(
-        False, "", "when the tread ahead is lower and the foothold target is beyond the stance "
-        "tread's landing window, aim at the lower tread instead of a short step to the window's "
-        "end (false: the nearest window, as on the level)")
     descending_switch_at_nose: bool = parameter_field(
         True, "", "while the destination tread is lower, the lift and landing halves of (12)-(13) "
         "(and y0) switch where the heel passes the destination's near edge (the nose) by "
@@ -173,20 +155,6 @@ class NmpcSettings:
         0.15, "m/s", "while the destination tread is lower, (12) scales with max(v_COM, this) "
         "instead of v_COM, so holding the COM back does not freeze the swing foot at the nose "
         "(both bounds of (12) are 0 at v_COM = 0); 0 is the paper's (12)", 0.0, 2.0)
-    descending_hip_height_m: float = parameter_field(
-        0.95, "m", "while the swing foot aims at a lower tread, the hip is pulled (weight "
-        "descending_hip_weight) down to this height above the destination tread, so the swing leg "
-        "can reach it (the stance knee must flex during the swing; the 0.15 s horizon does not see "
-        "it); kept above single_support_hip_floor_m + 2 cm", 0.0, 1.1)
-    descending_hip_weight: float = parameter_field(
-        0.0, "1/m^2", "weight of the squared excess of the hip over its descending target at every "
-        "node of single support (the paper: 0, no such term)", 0.0)
-    descending_last_step_max_m: float = parameter_field(
-        0.0, "m", "when the tread ahead is lower and the swing foot aims at the stance tread, its "
-        "foothold target is moved to the end of the stance tread's landing window (the new stance "
-        "toe 2 edge margins behind the nose) if that is at most this far ahead of the stance heel, "
-        "so the last stance foot before a step down leaves the COM room; 0: off (the capture "
-        "point, as on the level)", 0.0, 1.0)
     descending_swing_room_m: float = parameter_field(
         0.1, "m", "while the destination tread is lower, (12)'s lower bound on the foot's forward "
         "speed fades out linearly over the last this-many metres before the far end of the "
@@ -219,14 +187,7 @@ class NmpcSettings:
         -2.0, "m", "single support: at the horizon's last node the capture point stays this far "
         "ahead of the stance CoP's heel limit (ocp_build.terminal_capture_row); below -1: off "
         "(the paper has no terminal condition)", -2.0, 0.5)
-    terminal_weight_factor: float = parameter_field(1.0, "1", "the progress terms of the last node "
-                                                    "are multiplied by this", 0.0)
     # -- ascending ---------------------------------------------------------------------------
-    ascending_velocity_factor: float = parameter_field(
-        1.0, "1", "v_ref is multiplied by this while the swing foot aims at a higher tread, in the "
-        "single support after a step up and in the double support with the front foot higher "
-        "(1: the same v_ref everywhere; 0.7 and 0.85 climbed fewer treads, docs/nmpc.md)", 0.0,
-        2.0)
     ascending_theta1_max_deg: float = parameter_field(
         60.0, "deg", "cap of the theta1 (stance shank) funnel while stepping up (single support "
         "after the swing foot left a lower tread; double support with the front foot higher): the "
@@ -248,11 +209,6 @@ class NmpcSettings:
         "stairs: runs of 0.25-0.28 m) has an empty landing window: aim at its centre (false: such "
         "a tread is never chosen by the destination rule, and the OCP's target is its riser plus "
         "two margins, the toe past its far end)")
-    ascending_min_step_m: float = parameter_field(
-        0.0, "m", "when the tread ahead is higher and the stance tread's landing window lets the "
-        "heel land less than this ahead of the stance heel, the swing foot aims at the higher "
-        "tread (a shorter step to the foot of the riser is not taken); 0: the nearest window, as "
-        "on the level (0.06-0.25 m climbed fewer treads, docs/nmpc.md)", 0.0, 1.0)
     # -- double support end (the paper has no rule: docs/deviations.md) -------------------
     lift_off_rule: str = parameter_field(
         "rear_force", "", "when lift_off_request becomes true: rear_force (the rear foot's normal "

@@ -70,7 +70,7 @@ class SwingGeometry:
         x_e, y_e = swing_ankle[0], swing_ankle[1]
         xdot, ydot = swing_velocity[0], swing_velocity[1]
         s12, s_lift, s_land, switch, cap = self.envelope_height(y_e, x_e, terrain)
-        beta_min = terrain.get("beta_min", st.beta_min)
+        beta_min = st.beta_min
         # descending: (12) may scale with max(v_COM, a speed floor) instead of v_COM, so that a COM
         # held back does not freeze the foot (swing_v_floor = 0: the paper's (12))
         floor = terrain.get("swing_v_floor", 0.0)

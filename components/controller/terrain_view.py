@@ -100,16 +100,8 @@ class TerrainView:
     def choose_destination(self, reading: StairReading, target_x: float) -> str:
         """The tread whose landing window contains the foothold target (relative x), else the one
         whose window comes nearest to it ("here" or "ahead")."""
-        windows = self.landing_windows(reading)
-        if (self.settings.descending_skip_short_step and reading.ahead_z < reading.stance_z - 1e-3
-                and target_x > windows["here"][1] and windows["ahead"][1] >= windows["ahead"][0]):
-            return "ahead"  # no short step onto the stance tread's nose: step down
-        if (reading.ahead_z > reading.stance_z + 1e-3
-                and windows["here"][1] < self.settings.ascending_min_step_m
-                and windows["ahead"][1] >= windows["ahead"][0]):
-            return "ahead"  # no room for a real step before the riser: step up
         distances = {}
-        for name, (low, high) in windows.items():
+        for name, (low, high) in self.landing_windows(reading).items():
             if high < low:  # no room for a foot
                 distances[name] = np.inf
             else:
@@ -177,28 +169,13 @@ class TerrainView:
             "corner1_x": here_start, "corner1_z": corner1_z,
             "corner2_x": x_ahead, "corner2_z": corner2_z,
             "hip_low": low, "hip_high": high,
-            # (12)'s lower bound on the foot's forward speed: while aiming at a lower tread it may
-            # be relaxed, so the foot can come down over the tread instead of overshooting it
-            "beta_min": st.descending_beta_min if dest[0] < -1e-3 else st.beta_min,
             # descending: the halves of (12)-(13) switch once the heel is past the nose, (12) scales
             # with max(v_COM, a floor) and its push fades before the window's end (docs/nmpc.md 4b)
             "x_switch": (dest[1] + st.edge_margin_m
                          if dest[0] < -1e-3 and st.descending_switch_at_nose else 0.0),
             "swing_v_floor": st.descending_swing_speed_mps if dest[0] < -1e-3 else 0.0,
-            "hip_target": max(dest[0] + st.descending_hip_height_m,
-                              st.single_support_hip_floor_m + 0.02),
-            "w_hip_sqrt": (float(np.sqrt(st.descending_hip_weight))
-                           if dest[0] < -1e-3 and front_ankle_z is None else 0.0),
-            "target_min": -FAR,
             "swing_room": st.descending_swing_room_m if dest[0] < -1e-3 else 0.0,
-            # torso damping (sqrt of the weight; the controller scales it while stepping up)
-            "w_torso_sqrt": float(np.sqrt(st.torso_rate_weight)),
         }
-        window_end = here_end - self.foot_length - 2 * st.edge_margin_m
-        if (same_tread and front_ankle_z is None and z_ahead < -1e-3
-                and 0.0 < window_end <= st.descending_last_step_max_m):
-            # before a step down: the last stance foot with its toe near the nose
-            values["target_min"] = window_end
         for i, (z, lo, hi) in enumerate(obstacles, start=1):
             values.update({f"obs{i}_z": z, f"obs{i}_lo": lo, f"obs{i}_hi": hi})
         return values
