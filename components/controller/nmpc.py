@@ -123,7 +123,6 @@ class Nmpc:
             destination = self._destination(theta, theta_dot, reading, points)
         terrain = self.terrain.parameters(reading, swing_start_z, points["hip"][1], front_z,
                                           destination)
-        terrain.update(planned=0.0, foothold_x=0.0, progress_x=0.0)
         if plan is not None:
             heel = float(points["ankle_swing"][0])
             share = min(1.0, st.Np * st.dt / max(plan.remaining_s, 1e-3))
