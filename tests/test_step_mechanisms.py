@@ -77,3 +77,18 @@ def test_terminal_capture_row_is_built_when_enabled(margin, present):
                    SINGLE_SUPPORT)
     names = {block.name for block in ocp.blocks}
     assert ("terminal_capture" in names) == present
+
+
+def test_rear_impulse_map_is_the_models_rear_impulse():
+    from biped_cosim.components.controller.touchdown import TOUCHDOWN_LAYOUT, touchdown_maps
+    from biped_cosim.core.biped_model import BipedModel
+    model = BipedModel()
+    theta = np.array([0.25, -0.25, 0.0, -0.4, 0.5])
+    rng = np.random.default_rng(3)
+    for _ in range(3):
+        theta_dot = rng.normal(size=5)
+        maps = touchdown_maps(model, theta, theta_dot, theta, theta_dot)
+        rear = maps[TOUCHDOWN_LAYOUT["rear_impulse_1"]].reshape(2, 5) @ theta_dot
+        after, front = model.impact_map(theta, theta_dot)
+        expected = model.rear_impact_impulse(theta, theta_dot, after, front)
+        np.testing.assert_allclose(rear, expected, rtol=1e-10, atol=1e-12)
