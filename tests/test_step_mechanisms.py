@@ -1,12 +1,13 @@
 """The step-timing and landing mechanisms of the NMPC, at known states: the landing funnel, the
-swept edge zone, the capture-point lift-off rule and the terminal capture-point row."""
+swept edge zone, the whole-foot landing row, the capture-point lift-off rule and the rear foot's
+impact impulse map."""
 
 import casadi as ca
 import numpy as np
 import pytest
 
 from biped_cosim.components.controller.lift_off import DoubleSupportState, lift_off_requested
-from biped_cosim.components.controller.ocp import SINGLE_SUPPORT, PhaseOcp, SwingGeometry
+from biped_cosim.components.controller.ocp import SwingGeometry
 from biped_cosim.components.controller.settings import NmpcSettings
 
 FUNNEL = NmpcSettings(landing_funnel_height_m=0.03, landing_velocity_ratio=0.3)
@@ -69,14 +70,6 @@ def test_capture_point_lift_off_waits_for_the_capture_point():
     assert lift_off_requested(st, double_support(0.30 - 0.10, (0.10 + 0.05) * omega))
     # still loaded at the rear (and the COM behind the front ankle): no lift-off either way
     assert not lift_off_requested(st, double_support(0.2, 2.0, rear_force=300.0))
-
-
-@pytest.mark.parametrize("margin, present", [(-2.0, False), (0.0, True)])
-def test_terminal_capture_row_is_built_when_enabled(margin, present):
-    ocp = PhaseOcp(NmpcSettings(terminal_capture_margin_m=margin, Np=2, Nc=2, jit=False),
-                   SINGLE_SUPPORT)
-    names = {block.name for block in ocp.blocks}
-    assert ("terminal_capture" in names) == present
 
 
 def test_rear_impulse_map_is_the_models_rear_impulse():

@@ -23,7 +23,6 @@ from biped_cosim.interface.component import (Component, ComponentError, Componen
 from biped_cosim.components.controller.delay import OneStepPredictor
 from biped_cosim.components.controller.lift_off import DoubleSupportState, lift_off_requested
 from biped_cosim.components.controller.ocp import DOUBLE_SUPPORT, LAYOUT, SINGLE_SUPPORT, PhaseOcp
-from biped_cosim.components.controller.step_planner import StepTiming, plan_step
 from biped_cosim.components.controller.touchdown import touchdown_maps
 from biped_cosim.components.controller.settings import NmpcSettings
 from biped_cosim.components.controller.solver import (STATUS_FAILED, STATUS_LATE,
@@ -116,18 +115,11 @@ class Nmpc:
         p = self.model.p if model_p is None else np.asarray(model_p, dtype=float)
         points = self.model.points(theta)
         front_z = points["ankle_swing"][1] if phase == DOUBLE_SUPPORT else None
-        destination, plan = None, None
-        if phase == SINGLE_SUPPORT and st.step_planner == "timing":
-            destination, plan = self._timed_step(theta, theta_dot, reading, points)
-        elif phase == SINGLE_SUPPORT:
+        destination = None
+        if phase == SINGLE_SUPPORT:
             destination = self._destination(theta, theta_dot, reading, points)
         terrain = self.terrain.parameters(reading, swing_start_z, points["hip"][1], front_z,
                                           destination)
-        if plan is not None:
-            heel = float(points["ankle_swing"][0])
-            share = min(1.0, st.Np * st.dt / max(plan.remaining_s, 1e-3))
-            terrain.update(planned=1.0, foothold_x=plan.heel_x_m,
-                           progress_x=heel + (plan.heel_x_m - heel) * share)
         terrain.update(v_ref=st.com_velocity_reference_mps, w_v=st.com_velocity_weight,
                        w_f=st.foothold_weight, xi_offset=st.foothold_offset_m,
                        w_td=st.touchdown_weight, lift_flag=0.0, td_enable=1.0)
@@ -190,37 +182,6 @@ class Nmpc:
         mem["destination"] = self.terrain.choose_destination(reading, target)
         mem["destination_stance"] = reading.stance_x
         return mem["destination"]
-
-    def _timed_step(self, theta, theta_dot, reading, points):
-        """(destination, StepPlan) of the timing planner (step_planner.py). The tread is chosen
-        afresh every sample while the swing heel is behind the stance ankle, then kept (a
-        destination that changes mid-swing moves y0 and H_m of (12)-(13) under the foot); the
-        foothold and the touchdown time on it are re-planned every sample."""
-        mem = self.memory
-        windows = self.terrain.landing_windows(reading)
-        heel = float(points["ankle_swing"][0])
-        kept = (mem.get("destination") is not None
-                and mem.get("destination_stance") == reading.stance_x and heel > 0.0)
-        if kept and mem["destination"] == "here" and heel > windows["here"][1]:
-            mem["destination"] = "ahead"  # already past the stance tread's window
-        if kept:
-            windows = {mem["destination"]: windows[mem["destination"]]}
-        com = points["com"]
-        com_vx = float(self.model.com_velocity(theta, theta_dot)[0])
-        plan = plan_step(self._timing, float(com[0]), float(com[1]), com_vx,
-                         self.robot.foot_length_m, mem.get("swing_elapsed", 0.0), windows,
-                         self.robot.gravity_mps2)
-        if plan is None:  # no room on the kept tread (cannot happen on a sensed tread): as before
-            return self._destination(theta, theta_dot, reading, points), None
-        mem["destination"], mem["destination_stance"] = plan.destination, reading.stance_x
-        return plan.destination, plan
-
-    @property
-    def _timing(self) -> StepTiming:
-        st = self.settings
-        return StepTiming(st.step_single_support_s, st.step_cycle_s,
-                          st.com_velocity_reference_mps, 0.5 * st.dt,
-                          st.step_max_single_support_s, st.step_dcm_offset_m, st.cop_margin_m)
 
     def _set_touchdown_maps(self, ocp, w, P, theta, theta_dot) -> None:
         """P's touchdown maps: at the measured state (node 0) and at w's prediction of node 1."""
@@ -330,8 +291,6 @@ class Nmpc:
             mem["swing_start_z"] = swing_start_z
         if phase == DOUBLE_SUPPORT and not continuing:
             mem["dsp_elapsed"] = 0.0
-        if phase == SINGLE_SUPPORT and not continuing:
-            mem["swing_elapsed"] = 0.0
         ocp = self.ocps[phase]
         P = self.parameters(theta, theta_dot, phase, reading, model_p, mem["swing_start_z"],
                             remember)
@@ -392,8 +351,6 @@ class Nmpc:
         mem["phase"], mem["stance_x"] = phase, reading.stance_x
         if phase == DOUBLE_SUPPORT:
             mem["dsp_elapsed"] += st.dt
-        else:
-            mem["swing_elapsed"] = mem.get("swing_elapsed", 0.0) + st.dt
         cost = plan["cost"] if plan is not None else float("nan")
         lyapunov = plan["lyapunov"] if plan is not None else float("nan")
         return ControlOutput(u, False, status, result.time_ms, cost, lyapunov, plan or {})

@@ -63,7 +63,7 @@ class PhaseOcp:
 
     def foothold_error(self, q, v, p, terrain):
         """(how far the swing heel is ahead of its target x, its height above the destination
-        tread[, how far it is ahead of its final foothold: with the step planner's parameters]).
+        tread).
 
         Target: the instantaneous capture point of the predicted COM plus `xi_offset`, clipped
         smoothly to the destination tread (whole foot on it)."""
@@ -81,14 +81,7 @@ class PhaseOcp:
             low, high = ca.fmin(low, mid), ca.fmax(high, mid)
         target = smooth_min(smooth_max(target, low, eps), ca.fmax(high, low), eps)
         heel = points[:, 4]
-        if "planned" not in terrain:
-            return heel[0] - target, heel[1] - terrain["dest_z"]
-        # the step planner's foothold (planned = 1): the touchdown pull starts past it, and the
-        # heel's progress at the horizon's end follows the planned timing (progress_x)
-        planned = terrain["planned"] > 0.5
-        final = ca.if_else(planned, terrain["foothold_x"], target)
-        progress = ca.if_else(planned, terrain["progress_x"], target)
-        return heel[0] - progress, heel[1] - terrain["dest_z"], heel[0] - final
+        return heel[0] - target, heel[1] - terrain["dest_z"]
 
     # -- helpers ------------------------------------------------------------------------------
     def block_rows(self, name: str, index: int | None = None) -> np.ndarray:

@@ -324,28 +324,12 @@ class OcpConstruction:
         self.progress.append(ca.sqrt(par["w_v"]) * (com_vx - par["v_ref"]))
         if self.double:
             return
-        if k == self.N and st.terminal_capture_margin_m > -1.0:
-            self.terminal_capture_row(points, com_vx)
-        ahead, height, ahead_final = self.ocp.foothold_error(self.q[k], self.v[k], self.p,
-                                                             terrain)
+        ahead, height = self.ocp.foothold_error(self.q[k], self.v[k], self.p, terrain)
         if k == self.N:  # the heel should be at (or ahead of) its target at the horizon's end
             self.progress.append(ca.sqrt(par["w_f"]) * smooth_max(-ahead, 0.0, st.smoothing_m))
-        # touchdown: t_k >= the heel's height above the destination once past the foothold
-        past_target = logistic(ahead_final, st.switch_width_m)
+        # touchdown: t_k >= the heel's height above the destination once past the target
+        past_target = logistic(ahead, st.switch_width_m)
         self.add("touchdown_slack", self.slack_td[k - 1] - past_target * height, 0.0, np.inf, k)
-
-    def terminal_capture_row(self, points, com_vx) -> None:
-        """Single support, the last node: the capture point x + xdot / omega stays at least
-        `terminal_capture_margin_m` ahead of the stance heel's CoP limit, so that the state the
-        horizon ends in can still be held by the stance ankle or caught by the step (a terminal
-        viability condition of the capture-point kind, cf. IS-MPC's stability constraint, Scianca
-        et al. 2020); softened by sigma_N."""
-        st = self.st
-        com = points[:, 5]
-        omega = ca.sqrt(self.p[PARAMETER_LAYOUT["gravity"]] / ca.fmax(com[1], 0.3))
-        capture = com[0] + com_vx / omega
-        self.add("terminal_capture", capture - st.cop_margin_m - st.terminal_capture_margin_m
-                 + self.sigma[self.N - 1], 0.0, np.inf, self.N, soft=True)
 
     # -- objective, bounds, Hessian --------------------------------------------------------------
     def objective(self):

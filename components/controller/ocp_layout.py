@@ -27,9 +27,6 @@ TERRAIN_NAMES = (
     "x_switch",  # where the lift and landing halves of (12)-(13) switch (0: the stance ankle x_b)
     "swing_v_floor",  # (12) uses max(v_COM, this) (descending; 0: the paper's (12))
     "swing_room",  # descending: (12)'s lower bound fades over this distance before the window's end
-    # the step planner (step_planner.py): 1 = its foothold replaces the capture-point target;
-    # the heel's foothold and where it should be at the horizon's end (relative x)
-    "planned", "foothold_x", "progress_x",
 )
 
 

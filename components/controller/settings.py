@@ -20,7 +20,6 @@ from biped_cosim.core.robot import TABLE2_THETA_MAX_DEG, TABLE2_THETA_MIN_DEG, T
 
 SOLVERS = ("sqp-rti", "sqp", "ipopt")
 MODELS = ("exact", "rbf")
-STEP_PLANNERS = ("capture_point", "timing")
 LIFT_OFF_RULES = ("rear_force", "capture_point", "com_ahead", "duration", "never")
 
 
@@ -191,30 +190,9 @@ class NmpcSettings:
         "tread); 0 is the paper's cost", 0.0)
     foothold_offset_m: float = parameter_field(0.10, "m", "foothold target = capture point + this",
                                                -0.5, 0.5)
-    step_planner: str = parameter_field(
-        "capture_point", "", "where and when the swing foot lands: capture_point (the foothold "
-        "target is the predicted capture point + foothold_offset_m on the tread chosen by "
-        "TerrainView.choose_destination, reached as fast as the swing allows) or timing (the "
-        "step-timing QP of step_planner.py on every sensed tread, Khadiv et al. 2016: foothold "
-        "and touchdown time every sample)")
-    step_single_support_s: float = parameter_field(
-        0.40, "s", "timing planner: nominal single-support duration", 0.1, 2.0)
-    step_cycle_s: float = parameter_field(
-        0.75, "s", "timing planner: nominal step period (single + double support); the nominal "
-        "step length is com_velocity_reference_mps times this", 0.1, 4.0)
-    step_max_single_support_s: float = parameter_field(
-        0.80, "s", "timing planner: a swing is planned to last at most this long", 0.1, 4.0)
-    step_dcm_offset_m: float = parameter_field(
-        -0.10, "m", "timing planner: the capture point's nominal offset from the new foot's "
-        "centre at touchdown (negative: behind it; the double support then carries it forward)",
-        -0.5, 0.5)
     touchdown_weight: float = parameter_field(
         1.0e4, "1/m", "weight of the LINEAR pull of the swing heel down to the destination tread "
         "at every node, once the heel is past its foothold target; 0 is the paper's cost", 0.0)
-    terminal_capture_margin_m: float = parameter_field(
-        -2.0, "m", "single support: at the horizon's last node the capture point stays this far "
-        "ahead of the stance CoP's heel limit (ocp_build.terminal_capture_row); below -1: off "
-        "(the paper has no terminal condition)", -2.0, 0.5)
     # -- ascending ---------------------------------------------------------------------------
     ascending_theta1_max_deg: float = parameter_field(
         60.0, "deg", "cap of the theta1 (stance shank) funnel while stepping up (single support "
@@ -307,7 +285,6 @@ class NmpcSettings:
                 >= 0.5 * (self.theta_max_deg[2] - self.theta_min_deg[2])):
             problems.append("torso_margin_deg leaves no room inside the torso limits")
         choices = dict(solver=SOLVERS, model=MODELS, lift_off_rule=LIFT_OFF_RULES,
-                       step_planner=STEP_PLANNERS,
                        ipopt_hessian=("gauss-newton", "exact"))
         for name, allowed in choices.items():
             if getattr(self, name) not in allowed:

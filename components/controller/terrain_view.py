@@ -175,8 +175,6 @@ class TerrainView:
                          if dest[0] < -1e-3 and st.descending_switch_at_nose else 0.0),
             "swing_v_floor": st.descending_swing_speed_mps if dest[0] < -1e-3 else 0.0,
             "swing_room": st.descending_swing_room_m if dest[0] < -1e-3 else 0.0,
-            # the step planner's foothold (the controller sets them with step_planner = timing)
-            "planned": 0.0, "foothold_x": 0.0, "progress_x": 0.0,
         }
         for i, (z, lo, hi) in enumerate(obstacles, start=1):
             values.update({f"obs{i}_z": z, f"obs{i}_lo": lo, f"obs{i}_hi": hi})
