@@ -52,6 +52,7 @@ import traceback
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+from biped_cosim.cosim.interrupts import InterruptGuard, signal_label
 from biped_cosim.cosim.parallel import map_tasks
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -396,26 +397,26 @@ def run_campaign(out_dir, families=FAMILIES, count: int | None = None, quick: bo
     records = []
     say(f"campaign: {len(tasks)} runs ({', '.join(families)}) with "
         f"{'dask ' + scheduler if scheduler else f'{jobs} local processes'}; overrides {overrides}")
-    mapper = map_tasks(run_scenario, tasks, jobs, scheduler, on_failure=_worker_failed)
-    with open(out / "runs.jsonl", "w") as lines:
-        for record in mapper:
-            records.append(record)
-            lines.write(json.dumps(record, default=float) + "\n")
-            lines.flush()
-            outcome = "ok  " if record["success"] else ("FELL" if record["fell"] else "FAIL")
-            s = record["summary"]
-            say(f"[{len(records)}/{len(tasks)}] {record['family']}/{record['name']}: {outcome} "
-                f"steps={s.get('steps', '-')} up={s.get('stairs_ascended', '-')} "
-                f"down={s.get('stairs_descended', '-')} {record['wall_s']:.0f} s"
-                + (f" {record['fall_category']}: {(record['fall_reason'] or '')[:70]}"
-                   if record["fell"] else ""))
+    # SIGTERM and SIGHUP end the campaign as Ctrl-C does: the workers are stopped (map_tasks), the
+    # tables of the runs finished so far are written
+    guard = InterruptGuard().install()
+    interrupted = None
+    try:
+        _collect_records(map_tasks(run_scenario, tasks, jobs, scheduler,
+                                   on_failure=_worker_failed), out, records, len(tasks), say)
+    except KeyboardInterrupt as interrupt:
+        interrupted = interrupt
+    finally:
+        guard.uninstall()
     records.sort(key=lambda r: order[f"{r['family']}/{r['name']}"])
     tables = [family_table(f, [r for r in records if r["family"] == f]) for f in families
               if any(r["family"] == f for r in records)]
     elapsed = time.perf_counter() - started
     header = (f"Campaign: {len(records)} runs, overrides {overrides or 'none'}, "
               f"{'quick' if quick else 'full'}{f', count {count}' if count else ''}; "
-              f"{elapsed:.0f} s wall")
+              f"{elapsed:.0f} s wall"
+              + (f"; INTERRUPTED ({signal_label(guard.signal_name)}) after {len(records)} of "
+                 f"{len(tasks)} runs" if interrupted else ""))
     document = {"overrides": overrides, "quick": quick, "count": count, "families": list(families),
                 "wall_time_s": elapsed, "tables": tables,
                 "runs": [{k: v for k, v in r.items() if k not in ("solve_ms", "traceback")}
@@ -423,7 +424,25 @@ def run_campaign(out_dir, families=FAMILIES, count: int | None = None, quick: bo
     (out / "campaign.json").write_text(json.dumps(document, indent=1, default=float))
     (out / "campaign.md").write_text(markdown(tables, header))
     say(f"campaign: wrote {out / 'campaign.md'} and {out / 'campaign.json'} in {elapsed:.0f} s")
+    if interrupted is not None:
+        raise interrupted
     return document
+
+
+def _collect_records(mapper, out: Path, records: list, total: int, say) -> None:
+    """Append each finished run to `records` and DIR/runs.jsonl (flushed), with a progress line."""
+    with open(out / "runs.jsonl", "w") as lines:
+        for record in mapper:
+            records.append(record)
+            lines.write(json.dumps(record, default=float) + "\n")
+            lines.flush()
+            outcome = "ok  " if record["success"] else ("FELL" if record["fell"] else "FAIL")
+            s = record["summary"]
+            say(f"[{len(records)}/{total}] {record['family']}/{record['name']}: {outcome} "
+                f"steps={s.get('steps', '-')} up={s.get('stairs_ascended', '-')} "
+                f"down={s.get('stairs_descended', '-')} {record['wall_s']:.0f} s"
+                + (f" {record['fall_category']}: {(record['fall_reason'] or '')[:70]}"
+                   if record["fell"] else ""))
 
 
 def retable(out_dir, header: str = "") -> dict:

@@ -71,11 +71,22 @@ def _on_processes(function, tasks: list, jobs: int) -> Iterator[tuple]:
         for future in as_completed(futures):
             yield (futures[future], *_result(future))
     except BaseException:  # Ctrl-C, SIGTERM, a caller that stopped: stop the workers too
-        for process in list((getattr(pool, "_processes", None) or {}).values()):
-            process.terminate()
+        _stop(list((getattr(pool, "_processes", None) or {}).values()))
         pool.shutdown(wait=False, cancel_futures=True)
         raise
     pool.shutdown()
+
+
+def _stop(processes, grace_s: float = 2.0) -> None:
+    """Terminate the worker processes; kill those still alive after `grace_s` (a worker inside
+    `run_system` turns SIGTERM into an orderly end of its run, which can take a while)."""
+    for process in processes:
+        process.terminate()
+    for process in processes:
+        process.join(grace_s)
+        if process.is_alive():
+            process.kill()
+            process.join(grace_s)
 
 
 def _on_dask(function, tasks: list, jobs: int, scheduler: str) -> Iterator[tuple]:

@@ -46,3 +46,29 @@ def test_the_same_results_on_a_local_dask_cluster():
     pytest.importorskip("dask.distributed")
     results = list(map_tasks(math.sqrt, [4.0, -1.0, 9.0], 1, "local", on_failure=failed))
     assert sorted(results, key=str) == sorted([2.0, ("failed", -1.0, "ValueError"), 3.0], key=str)
+
+
+def stubborn(seconds):
+    """Return at once for 0, else ignore SIGTERM (as a worker inside run_system turns it into an
+    orderly end of its run) and sleep."""
+    import signal
+    import time
+    if seconds:
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        time.sleep(seconds)
+    return seconds
+
+
+def test_a_caller_that_stops_stops_workers_that_ignore_sigterm():
+    import multiprocessing
+    import time
+    outcomes = map_tasks(stubborn, [0, 60, 60], 2)
+    assert next(outcomes) == 0
+    started = time.perf_counter()
+    outcomes.close()
+    assert time.perf_counter() - started < 20.0
+    deadline = time.perf_counter() + 10.0
+    while multiprocessing.active_children() and time.perf_counter() < deadline:
+        time.sleep(0.1)
+    assert not [p for p in multiprocessing.active_children() if "Process" in type(p).__name__
+                and p.is_alive()]
