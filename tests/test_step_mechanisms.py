@@ -1,5 +1,5 @@
 """The step-timing and landing mechanisms of the NMPC, at known states: the landing funnel, the
-swept edge zone, the whole-foot landing row, the capture-point lift-off rule and the rear foot's
+swept edge zone, the capture-point lift-off rule and the rear foot's
 impact impulse map."""
 
 import casadi as ca
@@ -85,16 +85,3 @@ def test_rear_impulse_map_is_the_models_rear_impulse():
         after, front = model.impact_map(theta, theta_dot)
         expected = model.rear_impact_impulse(theta, theta_dot, after, front)
         np.testing.assert_allclose(rear, expected, rtol=1e-10, atol=1e-12)
-
-
-def test_whole_foot_landing_forbids_the_toe_down_with_the_heel_behind_the_riser():
-    x_low, z = 0.30, 0.2  # a riser 0.3 m ahead, its tread 0.2 m up
-    heel, toe = ca.DM([0.25, z]), ca.DM([0.45, z])  # toe on the tread, heel 5 cm behind the riser
-    rows = lambda st, h, t: min(float(r) for r in SwingGeometry(st, 0.2).landing_clearance(
-        h, t, z, x_low, 0.9))
-    assert rows(NmpcSettings(), heel, toe) > 0.0  # the per-point rows let it land there
-    whole = NmpcSettings(whole_foot_landing=True)
-    assert rows(whole, heel, toe) < 0.0
-    # the whole sole past the edge zone: may land; wholly before the riser (below it): allowed
-    assert rows(whole, ca.DM([0.35, z]), ca.DM([0.55, z])) > 0.0
-    assert rows(whole, ca.DM([0.0, z - 0.1]), ca.DM([0.2, z - 0.1])) > 0.0

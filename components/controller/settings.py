@@ -124,11 +124,6 @@ class NmpcSettings:
     landing_velocity_ratio: float = parameter_field(
         0.3, "1", "at touchdown the heel's horizontal speed is at most this times its descent "
         "speed (landing funnel)", 0.0)
-    whole_foot_landing: bool = parameter_field(
-        False, "", "the swing foot may come down to its destination tread only with the whole "
-        "sole past the tread's near edge zone (or wholly before it); false: the heel and the toe "
-        "are each kept above the edge zone, which lets the toe land on the tread with the heel "
-        "behind the riser")
     swept_edge_zone: bool = parameter_field(
         False, "", "the zone past the destination's near edge where the swing foot must be above "
         "the tread (swing_geometry.landing_clearance) is widened by the foot's forward travel in "

@@ -143,7 +143,6 @@ class SwingGeometry:
         destination tread does not constrain the foot (the predicted foot may pass below its
         surface: that is the touchdown).
 
-        `whole_foot_landing`: the heel's row becomes one for the whole (flat) sole.
         `sweep` (m, >= 0) widens the zone past the edge: the distance the foot moves forward in one
         interval, so that two nodes on either side of the zone cannot hide a path through the
         edge (the rows hold at the nodes only)."""
@@ -153,12 +152,6 @@ class SwingGeometry:
         for point in (heel, toe):
             outside_edge = smooth_max(x_low - m - point[0], point[0] - x_low - m - sweep, eps)
             rows.append(smooth_max(point[1] - z_tread - h, outside_edge, eps))
-        if st.whole_foot_landing:
-            # the (flat) foot may come that low only with the heel past the edge zone (the whole
-            # sole over the tread) or the toe before it: not with the toe on the tread and the
-            # heel behind the riser (the sole would rest on the edge)
-            rows[0] = smooth_max(smooth_max(heel[1] - z_tread - h, heel[0] - x_low - m - sweep,
-                                            eps), x_low - m - toe[0], eps)
         rows.append(smooth_max(toe[1] - z_tread - h, x_high - m - toe[0], eps))
         return rows
 
