@@ -9,12 +9,12 @@ Rules (`NmpcSettings.lift_off_rule`):
 * ``rear_force``: the rear foot's normal force under this step's double-support solution is below
   `lift_off_force_fraction` of the weight, or the COM is already ahead of the front ankle by
   `lift_off_com_offset_m` (a short step can leave the rear foot loaded while the COM leaves the
-  support; default);
+  support);
 * ``capture_point``: the ``rear_force`` rule, and the capture point (divergent component of
   motion, x + xdot / omega with omega = sqrt(g / z) of the COM above the front ankle) at least
   `lift_off_capture_margin_m` ahead of the front ankle: on the front foot alone the ankle torque
   can only hold a capture point inside that foot (Pratt et al. 2006, Englsberger et al. 2015);
-  lifting off with it behind the front ankle stalls the robot there and it falls back;
+  lifting off with it behind the front ankle stalls the robot there and it falls back (default);
 * ``com_ahead``: the COM is ahead of the front ankle by `lift_off_com_offset_m`;
 * ``duration``: double support has lasted `lift_off_duration_s`;
 * ``never``: the paper's (missing) rule: the robot stays in double support.

@@ -116,19 +116,19 @@ class NmpcSettings:
         0.01, "m", "the swing foot comes this close to its destination tread only over its "
         "landing window", 0.0, 0.1)
     landing_funnel_height_m: float = parameter_field(
-        0.0, "m", "the landing funnel (swing_geometry.landing_funnel): within this height above "
+        0.03, "m", "the landing funnel (swing_geometry.landing_funnel): within this height above "
         "its destination tread the swing heel's horizontal speed shrinks with its height, so the "
-        "foot comes down steeply; 0: off (the paper has no such row)", 0.0, 0.3)
+        "foot comes down steeply (docs/nmpc.md); 0: off (the paper has no such row)", 0.0, 0.3)
     landing_free_speed_mps: float = parameter_field(
         3.0, "m/s", "the landing funnel's bound on the heel's horizontal speed at its top", 0.0)
     landing_velocity_ratio: float = parameter_field(
         0.3, "1", "at touchdown the heel's horizontal speed is at most this times its descent "
         "speed (landing funnel)", 0.0)
     swept_edge_zone: bool = parameter_field(
-        False, "", "the zone past the destination's near edge where the swing foot must be above "
+        True, "", "the zone past the destination's near edge where the swing foot must be above "
         "the tread (swing_geometry.landing_clearance) is widened by the foot's forward travel in "
         "one interval, so no path through the edge hides between two nodes; false: the zone is "
-        "edge_margin_m wide")
+        "edge_margin_m wide (the paper's rows hold at the nodes only)")
     obstacle_clearance_m: float = parameter_field(
         0.03, "m", "r of (15): the swing heel and toe stay this high above a tread ahead that is "
         "not their destination while over it (its span widened by edge_margin_m)", 0.0, 0.2)
@@ -212,12 +212,12 @@ class NmpcSettings:
         "two margins, the toe past its far end)")
     # -- double support end (the paper has no rule: docs/deviations.md) -------------------
     lift_off_rule: str = parameter_field(
-        "rear_force", "", "when lift_off_request becomes true: rear_force (the rear foot's normal "
-        "force below lift_off_force_fraction of the weight, or the COM ahead of the front ankle by "
-        "lift_off_com_offset_m), capture_point (rear_force and the capture point "
-        "ahead of the front ankle by lift_off_capture_margin_m), com_ahead (COM ahead of the front "
-        "ankle by lift_off_com_offset_m), duration (after lift_off_duration_s), never (the paper: "
-        "no rule)")
+        "capture_point", "", "when lift_off_request becomes true: capture_point (the rear_force "
+        "rule and the capture point ahead of the front ankle by lift_off_capture_margin_m), "
+        "rear_force (the rear foot's normal force below lift_off_force_fraction of the weight, or "
+        "the COM ahead of the front ankle by lift_off_com_offset_m), com_ahead (COM ahead of the "
+        "front ankle by lift_off_com_offset_m), duration (after lift_off_duration_s), never (the "
+        "paper: no rule)")
     lift_off_capture_margin_m: float = parameter_field(
         0.03, "m", "capture_point rule: the capture point must be this far ahead of the front "
         "ankle (lift_off.py)", -0.5, 0.5)
