@@ -319,21 +319,7 @@ def run_poincare(config, walks: int = 50, overrides=(), settings: PoincareSettin
     snapshot = next(r for r in results if r["index"] == walk_index)["snapshots"][point_index]
     say(f"fixed point from {len(all_points)} section points; Jacobian by central differences "
         f"(delta = {settings.delta})")
-    loop = ClosedLoop(config, overrides, settings.section_offset_steps)
-    image = return_map(loop, snapshot, fixed, settings)
-    jacobian = np.full((10, 10), np.nan)
-    failed = []
-    for i in range(10):
-        step = np.zeros(10)
-        step[i] = settings.delta
-        plus = return_map(loop, snapshot, fixed + step, settings)
-        minus = return_map(loop, snapshot, fixed - step, settings)
-        if plus is None or minus is None:
-            failed.append(STATE_NAMES[i])
-            continue
-        jacobian[:, i] = (plus - minus) / (2.0 * settings.delta)
-        say(f"column {i + 1}/10 ({STATE_NAMES[i]})")
-    loop.close()
+    image, jacobian, failed = _linearise(config, overrides, snapshot, fixed, settings, say)
     summary.update(
         fixed_point=fixed.tolist(), fixed_point_spread=spread.tolist(),
         image_of_fixed_point=None if image is None else image.tolist(),
@@ -355,6 +341,29 @@ def run_poincare(config, walks: int = 50, overrides=(), settings: PoincareSettin
         summary["quadratic_lyapunov"] = step_to_step_lyapunov(jacobian)
     summary["wall_time_s"] = time.perf_counter() - started
     return summary
+
+
+def _linearise(config, overrides, snapshot, fixed: np.ndarray, settings: PoincareSettings, say):
+    """(P(fixed), the Jacobian of P at `fixed` by central differences of `settings.delta`, the
+    state names whose perturbed walks fell), from the section snapshot nearest to `fixed`."""
+    loop = ClosedLoop(config, overrides, settings.section_offset_steps)
+    try:
+        image = return_map(loop, snapshot, fixed, settings)
+        jacobian = np.full((10, 10), np.nan)
+        failed = []
+        for i in range(10):
+            step = np.zeros(10)
+            step[i] = settings.delta
+            plus = return_map(loop, snapshot, fixed + step, settings)
+            minus = return_map(loop, snapshot, fixed - step, settings)
+            if plus is None or minus is None:
+                failed.append(STATE_NAMES[i])
+                continue
+            jacobian[:, i] = (plus - minus) / (2.0 * settings.delta)
+            say(f"column {i + 1}/10 ({STATE_NAMES[i]})")
+    finally:
+        loop.close()
+    return image, jacobian, failed
 
 
 def step_to_step_lyapunov(jacobian: np.ndarray) -> dict:

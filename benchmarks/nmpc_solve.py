@@ -58,6 +58,40 @@ def first_torque(ocp: PhaseOcp, w, P) -> np.ndarray:
     return np.asarray(ocp.evaluate(w, P)[0])[:, 0]
 
 
+def measure_variant(name: str, settings: NmpcSettings, problems, u_ref) -> dict:
+    """Build `settings`' solvers and replay `problems` through them: the row of the table
+    (solve ms median / p95 / max, failures, first-torque error against `u_ref`, build s)."""
+    compile_start = time.perf_counter()
+    codegen.COMPILE_SECONDS.clear()
+    solvers = {}
+    for phase in (0, 1):
+        ocp = PhaseOcp(settings, phase)
+        if settings.solver == "sqp-rti":
+            solvers[phase] = (ocp, RealTimeIteration(ocp, settings.rti_iterations,
+                                                     settings.rti_step_tolerance))
+        elif settings.solver == "sqp":
+            solvers[phase] = (ocp, SqpMethod(ocp, settings.sqp_max_iter))
+        else:
+            solvers[phase] = (ocp, Ipopt(ocp, settings.ipopt_hessian))
+    build_s = time.perf_counter() - compile_start
+    compile_s = sum(codegen.COMPILE_SECONDS.values())
+    times, failures, errors = [], 0, []
+    for (phase, P, guess, lam), reference_u in zip(problems, u_ref):
+        ocp, solver = solvers[phase]
+        result = solver.solve(P, guess, lam)
+        times.append(result.time_ms)
+        if not result.usable:
+            failures += 1
+        elif reference_u is not None:
+            errors.append(float(np.max(np.abs(first_torque(ocp, result.w, P) - reference_u))))
+    t = np.array(times)
+    return dict(solver=name, median_ms=float(np.median(t)), p95_ms=float(np.percentile(t, 95)),
+                max_ms=float(t.max()), failures=failures, steps=len(t),
+                torque_error_median_nm=float(np.median(errors)) if errors else None,
+                torque_error_p90_nm=float(np.percentile(errors, 90)) if errors else None,
+                build_s=round(build_s, 2), compile_s=round(compile_s, 2))
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=4.0)
@@ -96,39 +130,8 @@ def main(argv=None) -> int:
                                                            "Solved_To_Acceptable_Level")
         u_ref.append(first_torque(ocp, np.asarray(r["x"]).ravel(), P) if ok else None)
 
-    rows = []
-    for name, options in variants:
-        settings = base.with_(**options)
-        compile_start = time.perf_counter()
-        codegen.COMPILE_SECONDS.clear()
-        solvers = {}
-        for phase in (0, 1):
-            ocp = PhaseOcp(settings, phase)
-            if settings.solver == "sqp-rti":
-                solvers[phase] = (ocp, RealTimeIteration(ocp, settings.rti_iterations,
-                                                         settings.rti_step_tolerance))
-            elif settings.solver == "sqp":
-                solvers[phase] = (ocp, SqpMethod(ocp, settings.sqp_max_iter))
-            else:
-                solvers[phase] = (ocp, Ipopt(ocp, settings.ipopt_hessian))
-        build_s = time.perf_counter() - compile_start
-        compile_s = sum(codegen.COMPILE_SECONDS.values())
-        times, failures, errors = [], 0, []
-        for (phase, P, guess, lam), reference_u in zip(problems, u_ref):
-            ocp, solver = solvers[phase]
-            result = solver.solve(P, guess, lam)
-            times.append(result.time_ms)
-            if not result.usable:
-                failures += 1
-            elif reference_u is not None:
-                errors.append(float(np.max(np.abs(first_torque(ocp, result.w, P) - reference_u))))
-        t = np.array(times)
-        row = dict(solver=name, median_ms=float(np.median(t)), p95_ms=float(np.percentile(t, 95)),
-                   max_ms=float(t.max()), failures=failures, steps=len(t),
-                   torque_error_median_nm=float(np.median(errors)) if errors else None,
-                   torque_error_p90_nm=float(np.percentile(errors, 90)) if errors else None,
-                   build_s=round(build_s, 2), compile_s=round(compile_s, 2))
-        rows.append(row)
+    rows = [measure_variant(name, base.with_(**options), problems, u_ref)
+            for name, options in variants]
 
     print(f"\n{'solver':32s} {'median':>7s} {'p95':>7s} {'max':>7s} {'fail':>5s} "
           f"{'|du0| med/p90 (N m)':>20s} {'build/compile s':>16s}")
