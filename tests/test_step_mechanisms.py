@@ -1,6 +1,5 @@
 """The step-timing and landing mechanisms of the NMPC, at known states: the landing funnel, the
-swept edge zone, the capture-point lift-off rule and the rear foot's
-impact impulse map."""
+swept edge zone and the capture-point lift-off rule."""
 
 import casadi as ca
 import numpy as np
@@ -70,18 +69,3 @@ def test_capture_point_lift_off_waits_for_the_capture_point():
     assert lift_off_requested(st, double_support(0.30 - 0.10, (0.10 + 0.05) * omega))
     # still loaded at the rear (and the COM behind the front ankle): no lift-off either way
     assert not lift_off_requested(st, double_support(0.2, 2.0, rear_force=300.0))
-
-
-def test_rear_impulse_map_is_the_models_rear_impulse():
-    from biped_cosim.components.controller.touchdown import TOUCHDOWN_LAYOUT, touchdown_maps
-    from biped_cosim.core.biped_model import BipedModel
-    model = BipedModel()
-    theta = np.array([0.25, -0.25, 0.0, -0.4, 0.5])
-    rng = np.random.default_rng(3)
-    for _ in range(3):
-        theta_dot = rng.normal(size=5)
-        maps = touchdown_maps(model, theta, theta_dot, theta, theta_dot)
-        rear = maps[TOUCHDOWN_LAYOUT["rear_impulse_1"]].reshape(2, 5) @ theta_dot
-        after, front = model.impact_map(theta, theta_dot)
-        expected = model.rear_impact_impulse(theta, theta_dot, after, front)
-        np.testing.assert_allclose(rear, expected, rtol=1e-10, atol=1e-12)

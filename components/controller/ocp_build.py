@@ -265,9 +265,6 @@ class OcpConstruction:
             momentum = weight * 0.1  # N s scale of the impulse
             rows += [impulse[1] / momentum, (mu * impulse[1] - impulse[0]) / momentum,
                      (mu * impulse[1] + impulse[0]) / momentum]
-            if st.touchdown_rear_push:  # the map (4) is consistent: it pushes on the rear foot
-                rear = ca.reshape(maps[TOUCHDOWN_LAYOUT["rear_impulse_1"]], 5, 2).T @ vn
-                rows.append(rear[1] / momentum)
             low = np.deg2rad(st.theta_min_deg[2] + st.touchdown_torso_margin_deg)
             high = np.deg2rad(st.theta_max_deg[2] - st.touchdown_torso_margin_deg)
             torso_ahead = qn[2] + st.torso_lookahead_s * ca.dot(

@@ -102,11 +102,6 @@ class NmpcSettings:
     touchdown_friction_coefficient: float = parameter_field(
         0.7, "1", "friction coefficient of the touchdown-compatibility rows (the plant's is 0.8)",
         0.0)
-    touchdown_rear_push: bool = parameter_field(
-        False, "", "the touchdown-compatibility rows also keep the rear foot's impact impulse of "
-        "map (4) pushing (>= 0): a touchdown that pulls on the rear foot releases it under the "
-        "plant's unilateral contacts (the held torque then presses it down again); false: the "
-        "paper's pinned map needs no such row")
     torso_lookahead_s: float = parameter_field(
         0.05, "s", "a touchdown may not send the torso out of its bounds within this time (its "
         "angle plus this times its post-impact velocity)", 0.0, 1.0)

@@ -12,14 +12,13 @@ import numpy as np
 
 #: The touchdown maps' vector: per node 0 and 1 the 4x5 matrix (row-major) and 4-vector giving
 #: (front Fx, front Fz, rear Fx, rear Fz) of the double support under u_0; for node 1 also the
-#: impulse map (2x5, row-major), the torso's post-impact velocity row (1x5) and the rear
-#: (stance) foot's impulse map (2x5, row-major), all on v_1.
+#: impulse map (2x5, row-major) and the torso's post-impact velocity row (1x5), both on v_1.
 TOUCHDOWN_LAYOUT = {
     "forces_matrix_0": slice(0, 20), "forces_offset_0": slice(20, 24),
     "forces_matrix_1": slice(24, 44), "forces_offset_1": slice(44, 48),
-    "impulse_1": slice(48, 58), "torso_velocity_1": slice(58, 63), "rear_impulse_1": slice(63, 73),
+    "impulse_1": slice(48, 58), "torso_velocity_1": slice(58, 63),
 }
-TOUCHDOWN_MAP_SIZE = 73
+TOUCHDOWN_MAP_SIZE = 63
 
 
 def touchdown_maps(model, theta0, theta_dot0, theta1, theta_dot1) -> np.ndarray:
@@ -54,9 +53,7 @@ def touchdown_maps(model, theta0, theta_dot0, theta1, theta_dot1) -> np.ndarray:
         matrix = np.vstack([lam_u, rear_u])
         offset = np.concatenate([lam_0, rear_0])
         parts += [matrix.ravel(), offset]
-        # the rear (pinned stance) foot's impulse: the momentum change minus the front impulse,
-        # m J_com (pi - I) v - gamma v
-        maps[node] = (gamma, pi, model.total_mass * Jc @ (pi - np.eye(5)) - gamma)
-    gamma1, pi1, rear1 = maps[1]
-    parts += [gamma1.ravel(), pi1[2], rear1.ravel()]
+        maps[node] = (gamma, pi)
+    gamma1, pi1 = maps[1]
+    parts += [gamma1.ravel(), pi1[2]]
     return np.concatenate(parts)
