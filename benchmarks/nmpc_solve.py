@@ -105,16 +105,19 @@ def main(argv=None) -> int:
     print(f"recorded {len(problems)} control steps ({sum(p[0] == 0 for p in problems)} single, "
           f"{sum(p[0] == 1 for p in problems)} double support) on stairs {args.stairs!r}")
 
+    # without "+ jit" the functions stay interpreted (jit = False; the controller's default is
+    # jit = True, the "sqp ... + jit" row)
     variants = [
-        ("sqp-rti (1 iteration)", dict(solver="sqp-rti", rti_iterations=1)),
+        ("sqp-rti (1 iteration)", dict(solver="sqp-rti", rti_iterations=1, jit=False)),
         ("sqp-rti (<= 3, early exit)", dict(solver="sqp-rti", rti_iterations=3,
-                                            rti_step_tolerance=1.0)),
-        ("sqp (sqpmethod, default)", dict(solver="sqp")),
-        ("ipopt (Gauss-Newton)", dict(solver="ipopt", ipopt_hessian="gauss-newton")),
-        ("ipopt (exact Hessian)", dict(solver="ipopt", ipopt_hessian="exact")),
+                                            rti_step_tolerance=1.0, jit=False)),
+        ("sqp (sqpmethod)", dict(solver="sqp", jit=False)),
+        ("ipopt (Gauss-Newton)", dict(solver="ipopt", ipopt_hessian="gauss-newton", jit=False)),
+        ("ipopt (exact Hessian)", dict(solver="ipopt", ipopt_hessian="exact", jit=False)),
     ]
     if args.jit:
-        variants += [(name + " + jit", dict(options, jit=True)) for name, options in variants[:3]]
+        variants += [(name + " + jit" + (" (default)" if options["solver"] == "sqp" else ""),
+                      dict(options, jit=True)) for name, options in variants[:3]]
 
     ocps = {phase: PhaseOcp(base, phase) for phase in (0, 1)}
     # reference: ipopt with the exact Hessian, tightly converged, from the same warm start
