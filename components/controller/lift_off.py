@@ -36,11 +36,12 @@ class DoubleSupportState:
     elapsed_s: float  # time in double support at the end of this step
     com_vx_mps: float = 0.0  # the COM's horizontal velocity
     com_height_m: float = 1.0  # the COM's height above the front ankle
+    gravity_mps2: float = 9.81
 
     @property
     def capture_point_x_m(self) -> float:
-        """x + xdot / omega (relative to the rear ankle), omega = sqrt(g / z), g = 9.81 m/s^2."""
-        omega = (9.81 / max(self.com_height_m, 0.3)) ** 0.5
+        """x + xdot / omega (relative to the rear ankle), omega = sqrt(g / z)."""
+        omega = (self.gravity_mps2 / max(self.com_height_m, 0.3)) ** 0.5
         return self.com_x_m + self.com_vx_mps / omega
 
 

@@ -254,7 +254,8 @@ class Nmpc:
         state = DoubleSupportState(float(out.plan["force"][1, 0]), self.weight,
                                    float(points["com"][0]), float(points["ankle_swing"][0]),
                                    mem["dsp_elapsed"], com_vx,
-                                   float(points["com"][1] - points["ankle_swing"][1]))
+                                   float(points["com"][1] - points["ankle_swing"][1]),
+                                   self.robot.gravity_mps2)
         return lift_off_requested(st, state)
 
     def _reading_after_lift_off(self, theta, reading: StairReading) -> StairReading:
