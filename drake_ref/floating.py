@@ -19,11 +19,11 @@ from __future__ import annotations
 import numpy as np
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import MultibodyPlant
-from pydrake.multibody.tree import JacobianWrtVariable, RotationalInertia, SpatialInertia
+from pydrake.multibody.tree import JacobianWrtVariable
 
 from biped_cosim.drake_ref import coordinates
-from biped_cosim.drake_ref.reference import (JOINT_NAMES, LINK_NAMES, MODEL_FILE,
-                                             SWING_ANKLE_IN_SHANK)
+from biped_cosim.drake_ref.reference import (JOINT_NAMES, MODEL_FILE,
+                                             SWING_ANKLE_IN_SHANK, set_link_inertias)
 
 _XZ = [0, 2]
 _MASSLESS = """<inertial><mass>0</mass><inertia><ixx>0</ixx><iyy>0</iyy><izz>0</izz>
@@ -67,17 +67,8 @@ class DrakeFloatingBiped:
         self.plant = plant
         self.context = plant.CreateDefaultContext()
         self._world = plant.world_frame()
-        self._links = [plant.GetBodyByName(name) for name in LINK_NAMES]
-        for i, body in enumerate(self._links):
-            default = body.default_spatial_inertia()
-            mass = default.get_mass() if link_masses_kg is None else float(link_masses_kg[i])
-            com = default.get_com()
-            inertia = default.Shift(com).CalcRotationalInertia()
-            if link_inertias_kgm2 is not None:
-                value = float(link_inertias_kgm2[i])
-                inertia = RotationalInertia(value, value, inertia.get_moments()[2])
-            body.SetSpatialInertiaInBodyFrame(
-                self.context, SpatialInertia.MakeFromCentralInertia(mass, com, inertia))
+        self._links = set_link_inertias(plant, self.context, link_masses_kg,
+                                        link_inertias_kgm2)
         # index maps: Drake's q / v order -> (x, z, q1..q5)
         names = ("rear_ankle_x", "rear_ankle_z") + JOINT_NAMES
         self._q_index = [plant.GetJointByName(n).position_start() for n in names]

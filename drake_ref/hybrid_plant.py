@@ -70,7 +70,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.multibody.plant import MultibodyPlant
-from pydrake.multibody.tree import JacobianWrtVariable, RotationalInertia, SpatialInertia
+from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.systems.framework import (BasicVector, EventStatus, LeafSystem,
                                        UnrestrictedUpdateEvent, WitnessFunctionDirection)
 
@@ -83,9 +83,9 @@ from biped_cosim.core.plant_checks import (CheckSettings, ContactSample, assumpt
 from biped_cosim.core.terrain import Terrain
 from biped_cosim.drake_ref import coordinates
 from biped_cosim.drake_ref.floating import DrakeFloatingBiped
-from biped_cosim.drake_ref.reference import (LINK_NAMES, SWING_ANKLE_IN_SHANK,
-                                             check_coordinate_order,
-                                 load_biped)
+from biped_cosim.drake_ref.reference import (SWING_ANKLE_IN_SHANK,
+                                             check_coordinate_order, load_biped,
+                                             set_link_inertias)
 
 NUM_LINKS = coordinates.NUM_LINKS
 _XZ = [0, 2]  # rows of a 3-vector in the x-z plane
@@ -252,20 +252,7 @@ class DrakeHybridBiped(LeafSystem):
         self.multibody_plant = plant
         self._scratch = plant.CreateDefaultContext()
         self._world = plant.world_frame()
-        self._links = [plant.GetBodyByName(name) for name in LINK_NAMES]
-        for i, body in enumerate(self._links):
-            default = body.default_spatial_inertia()
-            mass = default.get_mass() if masses is None else float(masses[i])
-            com = default.get_com()
-            inertia = default.Shift(com).CalcRotationalInertia()  # about the COM
-            if inertias is not None:
-                value = float(inertias[i])
-                inertia = RotationalInertia(value, value, inertia.get_moments()[2])  # planar link
-            if not (mass > 0.0 and inertia.get_moments()[1] > 0.0):
-                raise ValueError(f"link {LINK_NAMES[i]}: mass and inertia must be > 0, got "
-                                 f"{mass!r} kg, {inertia.get_moments()[1]!r} kg m^2")
-            body.SetSpatialInertiaInBodyFrame(
-                self._scratch, SpatialInertia.MakeFromCentralInertia(mass, com, inertia))
+        self._links = set_link_inertias(plant, self._scratch, masses, inertias)
         self.total_mass = float(plant.CalcTotalMass(self._scratch))
         self._swing_shank = plant.GetBodyByName("swing_shank").body_frame()
         self._point_frames = [(name, plant.GetBodyByName(body).body_frame(), np.array(point))

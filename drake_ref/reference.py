@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import MultibodyPlant
-from pydrake.multibody.tree import JacobianWrtVariable
+from pydrake.multibody.tree import JacobianWrtVariable, RotationalInertia, SpatialInertia
 
 from biped_cosim.drake_ref import coordinates
 
@@ -49,6 +49,28 @@ def load_biped(plant: MultibodyPlant):
     """Add drake_ref/biped.sdf to ``plant`` (not yet finalized); returns its model instance."""
     (model_instance,) = Parser(plant).AddModels(str(MODEL_FILE))
     return model_instance
+
+
+def set_link_inertias(plant: MultibodyPlant, context, masses=None, inertias=None) -> list:
+    """Give the five links (LINK_NAMES) of a finalized `plant` these masses (kg) and planar
+    inertias about their COM (kg m^2) in `context` (None: the model file's, Table 1); the COM
+    positions stay the file's. Returns the link bodies. Raises ValueError on a mass or an
+    inertia that is not > 0."""
+    links = [plant.GetBodyByName(name) for name in LINK_NAMES]
+    for i, body in enumerate(links):
+        default = body.default_spatial_inertia()
+        mass = default.get_mass() if masses is None else float(masses[i])
+        com = default.get_com()
+        inertia = default.Shift(com).CalcRotationalInertia()  # about the COM
+        if inertias is not None:
+            value = float(inertias[i])
+            inertia = RotationalInertia(value, value, inertia.get_moments()[2])  # planar link
+        if not (mass > 0.0 and inertia.get_moments()[1] > 0.0):
+            raise ValueError(f"link {LINK_NAMES[i]}: mass and inertia must be > 0, got "
+                             f"{mass!r} kg, {inertia.get_moments()[1]!r} kg m^2")
+        body.SetSpatialInertiaInBodyFrame(
+            context, SpatialInertia.MakeFromCentralInertia(mass, com, inertia))
+    return links
 
 
 def check_coordinate_order(plant: MultibodyPlant) -> None:
