@@ -52,7 +52,7 @@ import traceback
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from biped_cosim.cosim.interrupts import InterruptGuard, signal_label
+from biped_cosim.cosim.interrupts import signal_label
 from biped_cosim.cosim.parallel import map_tasks
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -397,17 +397,14 @@ def run_campaign(out_dir, families=FAMILIES, count: int | None = None, quick: bo
     records = []
     say(f"campaign: {len(tasks)} runs ({', '.join(families)}) with "
         f"{'dask ' + scheduler if scheduler else f'{jobs} local processes'}; overrides {overrides}")
-    # SIGTERM and SIGHUP end the campaign as Ctrl-C does: the workers are stopped (map_tasks), the
-    # tables of the runs finished so far are written
-    guard = InterruptGuard().install()
+    # Ctrl-C (and SIGTERM / SIGHUP, which the command line turns into it): the workers are
+    # stopped (map_tasks), the tables of the runs finished so far are written
     interrupted = None
     try:
         _collect_records(map_tasks(run_scenario, tasks, jobs, scheduler,
                                    on_failure=_worker_failed), out, records, len(tasks), say)
     except KeyboardInterrupt as interrupt:
         interrupted = interrupt
-    finally:
-        guard.uninstall()
     records.sort(key=lambda r: order[f"{r['family']}/{r['name']}"])
     tables = [family_table(f, [r for r in records if r["family"] == f]) for f in families
               if any(r["family"] == f for r in records)]
@@ -415,8 +412,8 @@ def run_campaign(out_dir, families=FAMILIES, count: int | None = None, quick: bo
     header = (f"Campaign: {len(records)} runs, overrides {overrides or 'none'}, "
               f"{'quick' if quick else 'full'}{f', count {count}' if count else ''}; "
               f"{elapsed:.0f} s wall"
-              + (f"; INTERRUPTED ({signal_label(guard.signal_name)}) after {len(records)} of "
-                 f"{len(tasks)} runs" if interrupted else ""))
+              + (f"; INTERRUPTED ({signal_label(getattr(interrupted, 'signal_name', None))}) "
+                 f"after {len(records)} of {len(tasks)} runs" if interrupted else ""))
     document = {"overrides": overrides, "quick": quick, "count": count, "families": list(families),
                 "wall_time_s": elapsed, "tables": tables,
                 "runs": [{k: v for k, v in r.items() if k not in ("solve_ms", "traceback")}

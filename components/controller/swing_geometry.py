@@ -100,7 +100,7 @@ class SwingGeometry:
         horizontal speed is bounded by `landing_free_speed_mps` times its height fraction plus
         `landing_velocity_ratio` times its descent speed, so at touchdown |xdot| <= ratio (-zdot).
         A foot landing while sliding forward gives an impact impulse outside the friction cone
-        (the pinned map (4) stops the foot in one instant; docs/nmpc.md, landing funnel)."""
+        (the pinned map (4) stops the foot in one instant; docs/nmpc.md 4e)."""
         st = self.settings
         eps = st.smoothing_m
         x_e, y_e = swing_ankle[0], swing_ankle[1]
