@@ -35,11 +35,12 @@ from biped_cosim.core.plant_backend import (DOUBLE_SUPPORT, SINGLE_SUPPORT, Hybr
                                             HybridState,
                                       IntegrationSettings, PlantSnapshot, StepReport,
                                       relabel_torques)
-from biped_cosim.core.plant_checks import (CheckSettings, ContactSample, assumption_margins,
-                                     classify_landing, describe_violation, fall_reason,
-                                     is_new_step, min_margin, resolve_impact, sole_support,
-                                     touchdown_witness,
-                                     violated, zmp_margin)
+from biped_cosim.core.plant_checks import (EVENT_PROBE_S, CheckSettings, ContactSample,
+                                           assumption_margins, classify_landing,
+                                           describe_violation, fall_reason, is_new_step,
+                                           min_margin, resolve_impact, sole_support,
+                                           touchdown_witness, violated, violated_at_event,
+                                           zmp_margin)
 from biped_cosim.core.robot import TORSO, RobotParameters
 from biped_cosim.core.terrain import Terrain
 
@@ -335,8 +336,9 @@ class HandDerivedBackend:
         if solution.status != 1:
             return s_end.evolve(time=t_end)
         if len(solution.t_events[1]):
-            sample, margins = self._margins_at(s, t_last, x_last)
-            names = violated(margins) or [min(margins, key=margins.get)]
+            probe = self._margins_at(s, t_last + EVENT_PROBE_S,
+                                     x_last + EVENT_PROBE_S * rhs(x_last))
+            names, sample = violated_at_event(*self._margins_at(s, t_last, x_last), *probe)
             return self._fall(s_end, self._reason(names, sample), report)
         if phase == SINGLE_SUPPORT:
             return self._touchdown(s_end, report)

@@ -194,6 +194,24 @@ def first_violation(margins: dict[str, float]) -> str | None:
     return bad[0] if bad else None
 
 
+#: s: how far past an assumption event its state is advanced to find a margin that jumps there
+EVENT_PROBE_S = 1e-6
+
+
+def violated_at_event(sample: ContactSample, margins: dict[str, float], probe: ContactSample,
+                      probe_margins: dict[str, float]) -> tuple[list[str], ContactSample]:
+    """The margins an assumption event broke, and the sample that shows it: those violated at the
+    event, else those violated in `probe` (the state `EVENT_PROBE_S` after it), else the smallest.
+    A margin that jumps (a sole whose toe crosses a riser below the tread above it) is located by
+    the event finder on its positive side; without the probe the fall would be named after
+    whichever other margin is smallest."""
+    if violated(margins):
+        return violated(margins), sample
+    if violated(probe_margins):
+        return violated(probe_margins), probe
+    return [min(margins, key=margins.get)], sample
+
+
 def min_margin(margins: dict[str, float]) -> float:
     value = min(margins.values())
     return value if not any(math.isnan(v) for v in margins.values()) else -math.inf

@@ -76,10 +76,11 @@ from pydrake.systems.framework import (BasicVector, EventStatus, LeafSystem,
 
 from biped_cosim.core.plant_backend import (DOUBLE_SUPPORT, SINGLE_SUPPORT, HybridEvent,
                                       relabel_torques)
-from biped_cosim.core.plant_checks import (CheckSettings, ContactSample, assumption_margins,
-                                     classify_landing, describe_violation, fall_reason,
-                                     is_new_step, min_margin, resolve_impact, sole_support,
-                                     touchdown_witness, violated)
+from biped_cosim.core.plant_checks import (EVENT_PROBE_S, CheckSettings, ContactSample,
+                                           assumption_margins, classify_landing,
+                                           describe_violation, fall_reason, is_new_step,
+                                           min_margin, resolve_impact, sole_support,
+                                           touchdown_witness, violated, violated_at_event)
 from biped_cosim.core.terrain import Terrain
 from biped_cosim.drake_ref import coordinates
 from biped_cosim.drake_ref.floating import DrakeFloatingBiped
@@ -517,8 +518,14 @@ class DrakeHybridBiped(LeafSystem):
         sample, _ = self.contact_sample(working.time, working.theta, working.theta_dot,
                                         working.stance_ankle, working.mode, working.torso_torque)
         margins = assumption_margins(sample, self.terrain, self.checks)
-        self._fall(working, self._reason(violated(margins) or [min(margins, key=margins.get)],
-                                         sample))
+        theta_dot = np.asarray(working.theta_dot, dtype=float)
+        probe, _ = self.contact_sample(working.time + EVENT_PROBE_S,
+                                       np.asarray(working.theta) + EVENT_PROBE_S * theta_dot,
+                                       theta_dot, working.stance_ankle, working.mode,
+                                       working.torso_torque)
+        names, sample = violated_at_event(sample, margins, probe,
+                                          assumption_margins(probe, self.terrain, self.checks))
+        self._fall(working, self._reason(names, sample))
         self._write(state, working)
 
     def lift_off_on_request(self, context, state):

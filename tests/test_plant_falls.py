@@ -192,3 +192,14 @@ def test_the_swing_foot_dipping_into_the_tread_behind_the_stance_foot_is_a_fall(
     assert ("swing foot" in reason or "swing shank" in reason) and "tread at z=0.0000" in reason
     t = float(reason.rsplit("t=", 1)[1].split()[0])
     assert 0.001 < t < 0.002          # 0.15 mm at 0.1 m/s
+
+
+def test_a_margin_that_jumps_at_the_event_is_named_from_just_after_it():
+    # the event finder stops on the positive side of a jump (a toe crossing a riser below the
+    # tread above it): the probe just after the event, not the smallest margin, names the fall
+    from biped_cosim.core.plant_checks import violated_at_event
+    at_event = {"stance shank": 1e-4, "swing foot": 0.04}
+    after = {"stance shank": 1e-4, "swing foot": -0.06}
+    assert violated_at_event("event", at_event, "probe", after) == (["swing foot"], "probe")
+    assert violated_at_event("event", {"a": -1.0, "b": 2.0}, "probe", after) == (["a"], "event")
+    assert violated_at_event("event", at_event, "probe", at_event) == (["stance shank"], "event")
