@@ -29,7 +29,7 @@ from biped_cosim.components.controller.solver import (STATUS_FAILED, STATUS_LATE
                                                       STATUS_NOT_CONVERGED, STATUS_OK,
                                                       make_solver)
 from biped_cosim.components.controller.safety import TorqueProjection
-from biped_cosim.components.controller.swing_reference import swing_path, swing_reference
+from biped_cosim.components.controller.swing_reference import phase_parameters, swing_path
 from biped_cosim.components.controller.terrain_view import NO_CORNER_Z, StairReading, TerrainView
 from biped_cosim.core.robot import RobotParameters
 
@@ -186,8 +186,11 @@ class Nmpc:
         path = swing_path(origin, target, terrain, self.robot.foot_length_m, st.swing_apex_m,
                           st.edge_margin_m, touchdown_depth_m=0.01,
                           landing_height_m=max(st.landing_funnel_height_m, 0.01))
-        return swing_reference(path, mem.get("swing_elapsed", 0.0), st.swing_duration_s, st.dt,
-                               st.Np)
+        hip_start = mem.get("swing_hip_start")
+        if hip_start is None:
+            hip_start = float(self.model.points(theta)["hip"][0])
+        hip_end = max(hip_start + 0.05, st.swing_phase_fraction * target)
+        return phase_parameters(path, hip_start, hip_end)
 
     def _destination(self, theta, theta_dot, reading, points) -> str:
         """The tread the swing foot aims at: the one whose landing window holds the foothold target
@@ -321,6 +324,7 @@ class Nmpc:
                 swing_start_z = reading.stance_z + float(ankle[1])
             mem["swing_start_z"] = swing_start_z
             mem["swing_origin"] = [float(ankle[0]), float(ankle[1])]
+            mem["swing_hip_start"] = float(self.model.points(theta)["hip"][0])
             mem["swing_elapsed"] = 0.0
         elif phase == SINGLE_SUPPORT:
             mem["swing_elapsed"] = mem.get("swing_elapsed", 0.0) + st.dt

@@ -14,6 +14,7 @@ import numpy as np
 
 from biped_cosim.components.controller.ocp_layout import TERRAIN_NAMES, ConstraintBlock
 from biped_cosim.components.controller.swing_geometry import logistic, smooth_max
+from biped_cosim.components.controller.swing_reference import phase_point
 from biped_cosim.components.controller.touchdown import TOUCHDOWN_LAYOUT
 from biped_cosim.core import rbf
 from biped_cosim.core.robot import PARAMETER_LAYOUT
@@ -324,7 +325,7 @@ class OcpConstruction:
         if self.double:
             return
         if st.swing_reference_weight > 0.0:  # the heel on its planned path (swing_reference.py)
-            reference = par["swing_ref"][2 * (k - 1):2 * k]
+            reference = phase_point(par["swing_ref"], points[0, 1])
             self.progress.append(ca.sqrt(par["w_s"]) * (points[:, 4] - reference))
         ahead, height = self.ocp.foothold_error(self.q[k], self.v[k], self.p, terrain)
         if k == self.N:  # the heel should be at (or ahead of) its target at the horizon's end

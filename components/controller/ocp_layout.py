@@ -58,8 +58,8 @@ class ParameterLayout:
             vector[self.slices["network"]] = network
         if touchdown is not None:
             vector[self.slices["touchdown"]] = touchdown
-        if swing_ref is not None:  # 2 x N: the heel's planned position at nodes 1..N
-            flat = np.asarray(swing_ref, dtype=float).T.ravel()
+        if swing_ref is not None:  # swing_reference.phase_parameters
+            flat = np.asarray(swing_ref, dtype=float).ravel()
             start = self.slices["swing_ref"].start
             vector[start:start + flat.size] = flat
         if limits is None:

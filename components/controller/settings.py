@@ -179,9 +179,9 @@ class NmpcSettings:
         "up, across the riser or nose, down onto the foothold target, minimum-jerk in time over "
         "swing_duration_s), which then replaces the velocity envelopes (12)-(13); 0: the paper's "
         "envelopes", 0.0)
-    swing_duration_s: float = parameter_field(
-        0.5, "s", "the planned swing's duration, lift-off to touchdown (swing_reference_weight > "
-        "0)", 0.05, 5.0)
+    swing_phase_fraction: float = parameter_field(
+        0.5, "1", "the planned swing reaches the foothold when the hip is this fraction of the "
+        "way from the stance ankle to it (swing_reference_weight > 0)", 0.05, 2.0)
     foothold_weight: float = parameter_field(
         1.0e4, "1/m^2", "weight of the swing heel's distance to its foothold target at the last "
         "node (target: the COM's capture point + foothold_offset_m, on the sensed destination "

@@ -83,3 +83,38 @@ def swing_reference(path: SwingPath, elapsed_s: float, duration_s: float, dt: fl
     progress of elapsed_s + k dt over duration_s."""
     return np.column_stack([path.at(minimum_jerk((elapsed_s + k * dt) / duration_s))
                             for k in range(1, nodes + 1)])
+
+
+#: the phase-path parameters: 5 vertices (x, z), then hip_start, hip_end (m)
+PHASE_PATH_SIZE = 12
+
+
+def phase_parameters(path: SwingPath, hip_start_m: float, hip_end_m: float) -> np.ndarray:
+    """The NLP parameters of a path followed by phase: its 5 vertices and the hip x (relative to
+    the stance ankle) at which the heel leaves (hip_start) and reaches the foothold (hip_end)."""
+    vertices = path.vertices
+    if vertices.shape[1] != 5:
+        raise ValueError(f"a phase path has 5 vertices, got {vertices.shape[1]}")
+    return np.concatenate([vertices.T.ravel(), [hip_start_m, hip_end_m]])
+
+
+def phase_point(parameters, hip_x):
+    """The heel's place on the path (CasADi, 2 x 1) when the hip is at `hip_x`: the phase
+    tau = (hip_x - hip_start)/(hip_end - hip_start) clipped to [0, 1] (a virtual constraint of
+    the hybrid zero dynamics, Westervelt, Grizzle & Koditschek 2003: the swing foot's place is a
+    function of the body's progress, not of time), minimum-jerk shaped, then along the path by
+    its length."""
+    import casadi as ca
+
+    points = [ca.vertcat(parameters[2 * i], parameters[2 * i + 1]) for i in range(5)]
+    hip_start, hip_end = parameters[10], parameters[11]
+    tau = ca.fmin(ca.fmax((hip_x - hip_start) / ca.fmax(hip_end - hip_start, 1e-3), 0.0), 1.0)
+    progress = tau ** 3 * (10.0 - 15.0 * tau + 6.0 * tau * tau)
+    lengths = [ca.sqrt(ca.sumsqr(points[i + 1] - points[i]) + 1e-12) for i in range(4)]
+    arc = progress * sum(lengths)
+    point, covered = points[0], 0.0
+    for i in range(4):
+        share = ca.fmin(ca.fmax((arc - covered) / lengths[i], 0.0), 1.0)
+        point = point + share * (points[i + 1] - points[i])
+        covered = covered + lengths[i]
+    return point
