@@ -29,7 +29,6 @@ from biped_cosim.components.controller.solver import (STATUS_FAILED, STATUS_LATE
                                                       STATUS_NOT_CONVERGED, STATUS_OK,
                                                       make_solver)
 from biped_cosim.components.controller.safety import TorqueProjection
-from biped_cosim.components.controller.swing_reference import phase_parameters, swing_path
 from biped_cosim.components.controller.terrain_view import NO_CORNER_Z, StairReading, TerrainView
 from biped_cosim.core.robot import RobotParameters
 
@@ -123,8 +122,7 @@ class Nmpc:
                                           destination)
         terrain.update(v_ref=st.com_velocity_reference_mps, w_v=st.com_velocity_weight,
                        w_f=st.foothold_weight, xi_offset=st.foothold_offset_m,
-                       w_td=st.touchdown_weight, lift_flag=0.0, td_enable=1.0,
-                       w_s=st.swing_reference_weight)
+                       w_td=st.touchdown_weight, lift_flag=0.0, td_enable=1.0)
         if phase == SINGLE_SUPPORT:
             terrain["lift_flag"] = self._lift_flag(theta, theta_dot, reading)
         if (phase == SINGLE_SUPPORT and st.descending_rear_corner_release
@@ -159,38 +157,7 @@ class Nmpc:
             funnel = min(float(theta[0]) + np.deg2rad(st.ascending_theta1_margin_deg),
                          np.deg2rad(st.ascending_theta1_max_deg))
             high[0] = max(high[0], funnel)
-        swing_ref = None
-        if phase == SINGLE_SUPPORT and st.swing_reference_weight > 0.0:
-            swing_ref = self._swing_reference(theta, theta_dot, reading, terrain, destination)
-        return LAYOUT.pack(theta, theta_dot, p, terrain, limits=(low, high), network=self.network,
-                           swing_ref=swing_ref)
-
-    def _foothold_target(self, theta, theta_dot, reading, destination: str) -> float:
-        """The swing heel's target x (relative to the stance ankle): the measured COM's capture
-        point + foothold_offset_m, clipped to the destination's landing window."""
-        com = self.model.points(theta)["com"]
-        com_vx = float(self.model.com_velocity(theta, theta_dot)[0])
-        omega = np.sqrt(self.robot.gravity_mps2 / max(float(com[1]), 0.3))
-        target = float(com[0]) + com_vx / omega + self.settings.foothold_offset_m
-        low, high = self.terrain.landing_windows(reading)[destination]
-        return 0.5 * (low + high) if high < low else float(np.clip(target, low, high))
-
-    def _swing_reference(self, theta, theta_dot, reading, terrain, destination) -> np.ndarray:
-        """The heel's planned positions at nodes 1..Np (swing_reference.py), from where it lifted
-        off and the time since."""
-        st, mem = self.settings, self.memory
-        origin = mem.get("swing_origin")
-        if origin is None:
-            origin = np.asarray(self.model.points(theta)["ankle_swing"], dtype=float)
-        target = self._foothold_target(theta, theta_dot, reading, destination)
-        path = swing_path(origin, target, terrain, self.robot.foot_length_m, st.swing_apex_m,
-                          st.edge_margin_m, touchdown_depth_m=0.01,
-                          landing_height_m=max(st.landing_funnel_height_m, 0.01))
-        hip_start = mem.get("swing_hip_start")
-        if hip_start is None:
-            hip_start = float(self.model.points(theta)["hip"][0])
-        hip_end = max(hip_start + 0.05, st.swing_phase_fraction * target)
-        return phase_parameters(path, hip_start, hip_end)
+        return LAYOUT.pack(theta, theta_dot, p, terrain, limits=(low, high), network=self.network)
 
     def _destination(self, theta, theta_dot, reading, points) -> str:
         """The tread the swing foot aims at: the one whose landing window holds the foothold target
@@ -319,15 +286,10 @@ class Nmpc:
         new_stance = mem["stance_x"] is None or abs(reading.stance_x - mem["stance_x"]) > 1e-6
         continuing = mem["phase"] == phase and not new_stance and mem["w"] is not None
         if phase == SINGLE_SUPPORT and not continuing:
-            ankle = self.model.points(theta)["ankle_swing"]
             if swing_start_z is None:
+                ankle = self.model.points(theta)["ankle_swing"]
                 swing_start_z = reading.stance_z + float(ankle[1])
             mem["swing_start_z"] = swing_start_z
-            mem["swing_origin"] = [float(ankle[0]), float(ankle[1])]
-            mem["swing_hip_start"] = float(self.model.points(theta)["hip"][0])
-            mem["swing_elapsed"] = 0.0
-        elif phase == SINGLE_SUPPORT:
-            mem["swing_elapsed"] = mem.get("swing_elapsed", 0.0) + st.dt
         if phase == DOUBLE_SUPPORT and not continuing:
             mem["dsp_elapsed"] = 0.0
         ocp = self.ocps[phase]

@@ -14,7 +14,6 @@ import numpy as np
 
 from biped_cosim.components.controller.ocp_layout import TERRAIN_NAMES, ConstraintBlock
 from biped_cosim.components.controller.swing_geometry import logistic, smooth_max
-from biped_cosim.components.controller.swing_reference import phase_point
 from biped_cosim.components.controller.touchdown import TOUCHDOWN_LAYOUT
 from biped_cosim.core import rbf
 from biped_cosim.core.robot import PARAMETER_LAYOUT
@@ -301,10 +300,8 @@ class OcpConstruction:
         if not self.double:
             knee_swing, ankle_swing = points[:, 3], points[:, 4]
             swing_velocity = self.model.swing_ankle_jacobian(self.q[k], self.p) @ self.v[k]
-            if self.st.swing_reference_weight <= 0.0:  # tracking a planned path replaces them
-                self.add("swing_envelope", geometry.velocity_envelopes(
-                    ankle_swing, swing_velocity, com_vx, terrain) + rho, 0.0, np.inf, k,
-                    soft=True)
+            self.add("swing_envelope", geometry.velocity_envelopes(
+                ankle_swing, swing_velocity, com_vx, terrain) + rho, 0.0, np.inf, k, soft=True)
             self.add("swing_clearance", geometry.swing_clearances(
                 ankle_swing, knee_swing, terrain, swing_velocity) + sig, 0.0, np.inf, k,
                 soft=True)
@@ -324,9 +321,6 @@ class OcpConstruction:
         self.progress.append(ca.sqrt(par["w_v"]) * (com_vx - par["v_ref"]))
         if self.double:
             return
-        if st.swing_reference_weight > 0.0:  # the heel on its planned path (swing_reference.py)
-            reference = phase_point(par["swing_ref"], points[0, 1])
-            self.progress.append(ca.sqrt(par["w_s"]) * (points[:, 4] - reference))
         ahead, height = self.ocp.foothold_error(self.q[k], self.v[k], self.p, terrain)
         if k == self.N:  # the heel should be at (or ahead of) its target at the horizon's end
             self.progress.append(ca.sqrt(par["w_f"]) * smooth_max(-ahead, 0.0, st.smoothing_m))

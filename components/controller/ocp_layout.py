@@ -11,9 +11,6 @@ from biped_cosim.core import rbf
 from biped_cosim.core.robot import PARAMETER_VECTOR_SIZE, table2_limits_rad
 
 #: Terrain and swing data of the NLP, relative to the stance ankle (m). See `TerrainView`.
-#: the most prediction nodes a planned swing reference is sized for (NmpcSettings.Np <= 60)
-MAX_NODES = 60
-
 TERRAIN_NAMES = (
     # three obstacle treads the swing foot must stay above (or beside): height, span
     "obs1_z", "obs1_lo", "obs1_hi", "obs2_z", "obs2_lo", "obs2_hi", "obs3_z", "obs3_lo", "obs3_hi",
@@ -29,7 +26,6 @@ TERRAIN_NAMES = (
     "td_enable",  # 1: the touchdown-compatibility rows are on (smoothly, as the heel nears it)
     "x_switch",  # where the lift and landing halves of (12)-(13) switch (0: the stance ankle x_b)
     "swing_v_floor",  # (12) uses max(v_COM, this) (descending; 0: the paper's (12))
-    "w_s",  # weight of the swing heel's distance to its planned path (swing_reference.py)
     "swing_room",  # descending: (12)'s lower bound fades over this distance before the window's end
 )
 
@@ -42,15 +38,13 @@ class ParameterLayout:
         offset = 0
         for name, size in (("theta", 5), ("theta_dot", 5), ("model", PARAMETER_VECTOR_SIZE),
                            *((n, 1) for n in TERRAIN_NAMES), ("touchdown", TOUCHDOWN_MAP_SIZE),
-                           ("theta_low", 5), ("theta_high", 5), ("network", rbf.NETWORK_SIZE),
-                           ("swing_ref", 2 * MAX_NODES)):
+                           ("theta_low", 5), ("theta_high", 5), ("network", rbf.NETWORK_SIZE)):
             self.slices[name] = slice(offset, offset + size)
             offset += size
         self.size = offset
 
     def pack(self, theta, theta_dot, model, terrain: dict[str, float],
-             touchdown: np.ndarray | None = None, limits=None, network=None,
-             swing_ref: np.ndarray | None = None) -> np.ndarray:
+             touchdown: np.ndarray | None = None, limits=None, network=None) -> np.ndarray:
         """`limits`: (low, high) joint-angle limits (rad) of the prediction (default: Table 2);
         `network`: the identifier's RBF network (rbf.LAYOUT; used by the "rbf" predictor only)."""
         vector = np.zeros(self.size)
@@ -58,10 +52,6 @@ class ParameterLayout:
             vector[self.slices["network"]] = network
         if touchdown is not None:
             vector[self.slices["touchdown"]] = touchdown
-        if swing_ref is not None:  # swing_reference.phase_parameters
-            flat = np.asarray(swing_ref, dtype=float).ravel()
-            start = self.slices["swing_ref"].start
-            vector[start:start + flat.size] = flat
         if limits is None:
             limits = table2_limits_rad()
         vector[self.slices["theta_low"]], vector[self.slices["theta_high"]] = limits

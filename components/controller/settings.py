@@ -174,14 +174,6 @@ class NmpcSettings:
         "past the stance tread's rear edge by edge_margin_m, instead of from the higher tread left "
         "(below that y0 both bounds of (12) are 0: the foot, come down over the stance tread, was "
         "frozen there, docs/nmpc.md 4b); false: the higher of the two treads throughout")
-    swing_reference_weight: float = parameter_field(
-        0.0, "1/m^2", "weight of the swing heel's distance to a planned path (swing_reference.py: "
-        "up, across the riser or nose, down onto the foothold target, minimum-jerk in time over "
-        "swing_duration_s), which then replaces the velocity envelopes (12)-(13); 0: the paper's "
-        "envelopes", 0.0)
-    swing_phase_fraction: float = parameter_field(
-        0.5, "1", "the planned swing reaches the foothold when the hip is this fraction of the "
-        "way from the stance ankle to it (swing_reference_weight > 0)", 0.05, 2.0)
     foothold_weight: float = parameter_field(
         1.0e4, "1/m^2", "weight of the swing heel's distance to its foothold target at the last "
         "node (target: the COM's capture point + foothold_offset_m, on the sensed destination "
