@@ -80,8 +80,9 @@ class NmpcSettings:
                                       "Table 2: 4", 0.0)
     beta_max: float = parameter_field(15.0, "1", "beta_max of (12); Table 2: 15", 0.0)
     swing_apex_m: float = parameter_field(
-        0.06, "m", "H_m of (12)-(13) is this much above the higher of the two treads the swing "
-        "foot leaves and reaches (the paper does not give H_m)", 0.005, 0.5)
+        0.16, "m", "H_m of (12)-(13) is this much above the higher of the two treads the swing "
+        "foot leaves and reaches (the paper does not give H_m; docs/nmpc.md, (12)-(13) as read)",
+        0.005, 0.5)
     cop_margin_m: float = parameter_field(0.02, "m", "the CoP is kept this far inside each foot "
                                           "with an actuated ankle", 0.0, 0.09)
     min_normal_force_fraction: float = parameter_field(
