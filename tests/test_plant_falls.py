@@ -203,3 +203,18 @@ def test_a_margin_that_jumps_at_the_event_is_named_from_just_after_it():
     assert violated_at_event("event", at_event, "probe", after) == (["swing foot"], "probe")
     assert violated_at_event("event", {"a": -1.0, "b": 2.0}, "probe", after) == (["a"], "event")
     assert violated_at_event("event", at_event, "probe", at_event) == (["stance shank"], "event")
+
+
+@pytest.mark.parametrize("backend", ["hand", "drake"])
+def test_a_toe_reaching_a_riser_below_its_top_is_named_so_on_both_backends(backend):
+    # the swing sole 2 cm above the ground at 1 m/s, 5 cm from a 10 cm riser: its margin jumps
+    # from +0.02 m to -0.08 m where the toe reaches the riser, while the stance shank, its ankle on
+    # the ground, has the smallest positive margin; whichever side of the jump the event finder
+    # stops on, both plants must name the swing foot and the riser
+    from plant_situations import holding_torques, theta_dot_of, theta_of
+    plant, _ = single_support_plant(swing_at=(0.3, 0.02), swing_velocity=(1.0, 0.0),
+                                    stairs="0.1:0.4", stairs_start_x=0.55, backend=backend)
+    out = plant.get_outputs()
+    u = holding_torques(theta_of(out), theta_dot_of(out), swing_acceleration=(0.0, 0.0))
+    reason = fall_after(plant, u, step=0.09)
+    assert "swing foot" in reason and "riser" in reason and "x=0.5500" in reason, reason
