@@ -205,10 +205,9 @@ def violated_at_event(sample: ContactSample, margins: dict[str, float], probe: C
     A margin that jumps (a sole whose toe crosses a riser below the tread above it) is located by
     the event finder on its positive side; without the probe the fall would be named after
     whichever other margin is smallest."""
-    if violated(margins):
-        return violated(margins), sample
-    if violated(probe_margins):
-        return violated(probe_margins), probe
+    for names, shown in ((violated(margins), sample), (violated(probe_margins), probe)):
+        if names:
+            return names, shown
     return [min(margins, key=margins.get)], sample
 
 
