@@ -462,7 +462,8 @@ class Plant(Component):
             out["front_fx"], out["front_fz"] = sample.front_force
         else:
             out["front_cop_x"] = out["front_fx"] = out["front_fz"] = 0.0
-        out["zmp_margin"] = float(zmp_margin(sample, self.checks.foot_length))
+        out["zmp_margin"] = float(zmp_margin(sample, self.checks.foot_length,
+                                                self.checks.force_tolerance))
         out.update(self.terrain.sensor(points["stance_ankle"][0]).as_dict())
         out["step_count"] = int(s.step_count)
         out["stairs_ascended"] = int(s.stairs_ascended)

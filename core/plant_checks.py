@@ -127,13 +127,15 @@ def stance_cop_x(sample: ContactSample) -> float:
     return sample.points["stance_ankle"][0] - sample.stance_ankle_torque / fz
 
 
-def zmp_margin(sample: ContactSample, foot_length: float) -> float:
+def zmp_margin(sample: ContactSample, foot_length: float, min_load_n: float = 1.0) -> float:
     """Smallest distance of the stance foot's centre of pressure to its heel or toe (m).
 
-    Negative when outside the foot; -1.0 (a flag value) when the foot carries no load.
+    Negative when outside the foot; -1.0 (a flag value) when the foot carries less than
+    `min_load_n` (N; the checks' force_tolerance): the CoP -u1/F_z is then not defined (at the
+    event of a fall F_z is barely positive and the quotient reached -4.7e12 m).
     """
     fz = sample.stance_force[1]
-    if not fz > 0.0:
+    if not fz >= min_load_n:
         return -1.0
     offset = -sample.stance_ankle_torque / fz
     back, front = _support(sample, foot_length)

@@ -226,7 +226,8 @@ class DrakeBackend:
         if report is not None and not mode.fallen:
             sample, value = self._sample()
             report.min_zmp_margin = min(report.min_zmp_margin,
-                                        zmp_margin(sample, self.checks.foot_length))
+                                        zmp_margin(sample, self.checks.foot_length,
+                                                   self.checks.force_tolerance))
             report.min_com_vx = min(report.min_com_vx, float(value.com_velocity[0]))
             report.points_checked += 1
         if mode.fallen:
