@@ -53,7 +53,7 @@ def test_swept_edge_zone_catches_a_path_through_the_edge():
 
 def double_support(com_x, com_vx, rear_force=0.0):
     return DoubleSupportState(rear_normal_force_n=rear_force, weight_n=700.0, com_x_m=com_x,
-                              front_ankle_x_m=0.30, elapsed_s=0.2, com_vx_mps=com_vx,
+                              front_ankle_x_m=0.30, com_vx_mps=com_vx,
                               com_height_m=0.8)
 
 

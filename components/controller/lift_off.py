@@ -15,8 +15,6 @@ Rules (`NmpcSettings.lift_off_rule`):
   `lift_off_capture_margin_m` ahead of the front ankle: on the front foot alone the ankle torque
   can only hold a capture point inside that foot (Pratt et al. 2006, Englsberger et al. 2015);
   lifting off with it behind the front ankle stalls the robot there and it falls back (default);
-* ``com_ahead``: the COM is ahead of the front ankle by `lift_off_com_offset_m`;
-* ``duration``: double support has lasted `lift_off_duration_s`;
 * ``never``: the paper's (missing) rule: the robot stays in double support.
 """
 
@@ -33,7 +31,6 @@ class DoubleSupportState:
     weight_n: float
     com_x_m: float  # relative to the rear ankle
     front_ankle_x_m: float  # relative to the rear ankle
-    elapsed_s: float  # time in double support at the end of this step
     com_vx_mps: float = 0.0  # the COM's horizontal velocity
     com_height_m: float = 1.0  # the COM's height above the front ankle
     gravity_mps2: float = 9.81
@@ -54,10 +51,6 @@ def lift_off_requested(settings: NmpcSettings, state: DoubleSupportState) -> boo
     if rule == "capture_point":
         return rear_force and (state.capture_point_x_m
                                >= state.front_ankle_x_m + settings.lift_off_capture_margin_m)
-    if rule == "com_ahead":
-        return state.com_x_m >= state.front_ankle_x_m + settings.lift_off_com_offset_m
-    if rule == "duration":
-        return state.elapsed_s >= settings.lift_off_duration_s - 1e-9
     if rule == "never":
         return False
     raise ValueError(f"unknown lift_off_rule {rule!r}")

@@ -80,7 +80,7 @@ class Nmpc:
         self.terrain = TerrainView(self.settings, self.robot.foot_length_m)
         self.memory = {
             "phase": None, "stance_x": None, "w": None, "lam": None,
-            "swing_start_z": None, "dsp_elapsed": 0.0, "failures": 0, "solve_ms": [],
+            "swing_start_z": None, "failures": 0, "solve_ms": [],
         }
 
     # -- state ---------------------------------------------------------------------------------
@@ -245,18 +245,16 @@ class Nmpc:
         return out
 
     def _lift_off_now(self, out: ControlOutput, theta, theta_dot) -> bool:
-        st = self.settings
-        mem = self.memory
         if not out.plan:
-            return st.lift_off_rule == "duration" and mem["dsp_elapsed"] >= st.lift_off_duration_s
+            return False
         points = self.model.points(theta)
         com_vx = float(self.model.com_velocity(theta, theta_dot)[0])
         state = DoubleSupportState(float(out.plan["force"][1, 0]), self.weight,
                                    float(points["com"][0]), float(points["ankle_swing"][0]),
-                                   mem["dsp_elapsed"], com_vx,
+                                   com_vx,
                                    float(points["com"][1] - points["ankle_swing"][1]),
                                    self.robot.gravity_mps2)
-        return lift_off_requested(st, state)
+        return lift_off_requested(self.settings, state)
 
     def _reading_after_lift_off(self, theta, reading: StairReading) -> StairReading:
         """What the stair sensor will report once the front foot is the stance foot: the tread
@@ -290,8 +288,6 @@ class Nmpc:
                 ankle = self.model.points(theta)["ankle_swing"]
                 swing_start_z = reading.stance_z + float(ankle[1])
             mem["swing_start_z"] = swing_start_z
-        if phase == DOUBLE_SUPPORT and not continuing:
-            mem["dsp_elapsed"] = 0.0
         ocp = self.ocps[phase]
         P = self.parameters(theta, theta_dot, phase, reading, model_p, mem["swing_start_z"],
                             remember)
@@ -350,8 +346,6 @@ class Nmpc:
         u = np.clip(u, -st.torque_limit_nm, st.torque_limit_nm)
         mem["last_u"] = u.tolist()
         mem["phase"], mem["stance_x"] = phase, reading.stance_x
-        if phase == DOUBLE_SUPPORT:
-            mem["dsp_elapsed"] += st.dt
         cost = plan["cost"] if plan is not None else float("nan")
         lyapunov = plan["lyapunov"] if plan is not None else float("nan")
         return ControlOutput(u, False, status, result.time_ms, cost, lyapunov, plan or {})

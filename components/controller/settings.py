@@ -20,7 +20,7 @@ from biped_cosim.core.robot import TABLE2_THETA_MAX_DEG, TABLE2_THETA_MIN_DEG, T
 
 SOLVERS = ("sqp-rti", "sqp", "ipopt")
 MODELS = ("exact", "rbf")
-LIFT_OFF_RULES = ("rear_force", "capture_point", "com_ahead", "duration", "never")
+LIFT_OFF_RULES = ("rear_force", "capture_point", "never")
 
 
 @dataclass(frozen=True)
@@ -211,16 +211,16 @@ class NmpcSettings:
         "capture_point", "", "when lift_off_request becomes true: capture_point (the rear_force "
         "rule and the capture point ahead of the front ankle by lift_off_capture_margin_m), "
         "rear_force (the rear foot's normal force below lift_off_force_fraction of the weight, or "
-        "the COM ahead of the front ankle by lift_off_com_offset_m), com_ahead (COM ahead of the "
-        "front ankle by lift_off_com_offset_m), duration (after lift_off_duration_s), never (the "
+        "the COM ahead of the front ankle by lift_off_com_offset_m), never (the "
         "paper: no rule)")
     lift_off_capture_margin_m: float = parameter_field(
         0.03, "m", "capture_point rule: the capture point must be this far ahead of the front "
         "ankle (lift_off.py)", -0.5, 0.5)
     lift_off_force_fraction: float = parameter_field(0.03, "1", "rear_force rule threshold",
                                                      0.0, 1.0)
-    lift_off_com_offset_m: float = parameter_field(0.02, "m", "com_ahead rule offset", -0.5, 0.5)
-    lift_off_duration_s: float = parameter_field(0.3, "s", "duration rule", 0.0)
+    lift_off_com_offset_m: float = parameter_field(
+        0.02, "m", "rear_force rule: the COM ahead of the front ankle by this also lifts off",
+        -0.5, 0.5)
     # -- numerics --------------------------------------------------------------------------
     solver: str = parameter_field("sqp", "", "sqp-rti (one Gauss-Newton SQP iteration per "
                                   "step, qpOASES), sqp (CasADi sqpmethod + qpOASES, Gauss-Newton "
