@@ -130,14 +130,15 @@ def stance_cop_x(sample: ContactSample) -> float:
 def zmp_margin(sample: ContactSample, foot_length: float, min_load_n: float = 1.0) -> float:
     """Smallest distance of the stance foot's centre of pressure to its heel or toe (m).
 
-    Negative when outside the foot; -1.0 (a flag value) when the foot carries less than
-    `min_load_n` (N; the checks' force_tolerance): the CoP -u1/F_z is then not defined (at the
-    event of a fall F_z is barely positive and the quotient reached -4.7e12 m).
+    Negative when outside the foot; -1.0 (a flag value) when the foot carries no load. Below
+    `min_load_n` (N; the checks' force_tolerance) the CoP -u1/F_z is not defined, so the quotient
+    takes min_load_n instead of F_z (at a fall's event F_z is barely positive and -u1/F_z reached
+    -4.7e12 m; a rear foot unloading before its lift-off keeps a margin inside the foot).
     """
     fz = sample.stance_force[1]
-    if not fz >= min_load_n:
+    if not fz > 0.0:
         return -1.0
-    offset = -sample.stance_ankle_torque / fz
+    offset = -sample.stance_ankle_torque / max(fz, min_load_n)
     back, front = _support(sample, foot_length)
     return min(offset - back, front - offset) + 0.0   # + 0.0: no -0.0 at the heel
 

@@ -152,15 +152,17 @@ def test_the_support_polygon_is_the_sole_on_the_tread():
     assert assumption_margins(partial, terrain, settings)["stance_toe"] < 0.0
 
 
-def test_the_cop_margin_of_a_nearly_unloaded_foot_is_the_no_load_flag():
+def test_the_cop_of_a_nearly_unloaded_foot_is_bounded_by_the_force_tolerance():
     """At a fall's event F_z is barely positive: -u1 / F_z is no centre of pressure."""
     points = {name: (0.0, 1.0) for name in ("knee_stance", "hip", "head", "knee_swing")}
     points.update(stance_ankle=(0.0, 0.0), swing_ankle=(0.3, 0.2))
-    nearly_unloaded = ContactSample(0.0, 0, points, (0.0, 1e-12), (0.0, 0.0), 4.7, 0.0)
-    assert zmp_margin(nearly_unloaded, 0.2) == -1.0
-    assert zmp_margin(nearly_unloaded, 0.2, min_load_n=0.0) < -1e12
-    loaded = ContactSample(0.0, 0, points, (0.0, 2.0), (0.0, 0.0), -0.1, 0.0)
-    assert zmp_margin(loaded, 0.2) == pytest.approx(0.05)
+    def sample(fz, u1):
+        return ContactSample(0.0, 0, points, (0.0, fz), (0.0, 0.0), u1, 0.0)
+    assert zmp_margin(sample(1e-12, 4.7), 0.2) == pytest.approx(-4.7)   # -u1 / 1 N
+    assert zmp_margin(sample(1e-12, 4.7), 0.2, min_load_n=0.0) < -1e12
+    assert zmp_margin(sample(1e-12, -1e-13), 0.2) == pytest.approx(1e-13)  # unloading, inside
+    assert zmp_margin(sample(2.0, -0.1), 0.2) == pytest.approx(0.05)
+    assert zmp_margin(sample(0.0, 0.0), 0.2) == -1.0
 
 
 def test_min_sole_on_tread_reaches_the_plants_checks():
