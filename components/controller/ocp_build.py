@@ -265,8 +265,8 @@ class OcpConstruction:
             momentum = weight * 0.1  # N s scale of the impulse
             rows += [impulse[1] / momentum, (mu * impulse[1] - impulse[0]) / momentum,
                      (mu * impulse[1] + impulse[0]) / momentum]
-            low = np.deg2rad(st.theta_min_deg[2] + st.touchdown_torso_margin_deg)
-            high = np.deg2rad(st.theta_max_deg[2] - st.touchdown_torso_margin_deg)
+            low = np.deg2rad(st.theta_min_deg[2] + st.torso_margin_deg)
+            high = np.deg2rad(st.theta_max_deg[2] - st.torso_margin_deg)
             torso_ahead = qn[2] + st.torso_lookahead_s * ca.dot(
                 maps[TOUCHDOWN_LAYOUT["torso_velocity_1"]], vn)
             rows += [torso_ahead - low, high - torso_ahead]

@@ -50,14 +50,10 @@ class NmpcSettings:
     torque_limit_nm: float = parameter_field(TORQUE_LIMIT_NM, "N.m", "|u_i| limit (8); paper 350",
                                              0.0)
     torso_margin_deg: float = parameter_field(
-        0.3, "deg", "the torso bound (10) is tightened by this much in the prediction, because the "
-        "plant moves between the nodes (paper: 0)", 0.0, 3.0)
-    touchdown_torso_margin_deg: float = parameter_field(
-        0.5, "deg", "the torso rows of the touchdown-compatibility block (the torso's angle plus "
-        "torso_lookahead_s times its post-impact velocity) use the bound (10) tightened by this: "
-        "the torso reached its bound with ~25 deg/s just before a touchdown and the impact carried "
-        "it past 3 deg (up1: 3.06 -> 2.83 deg, down20 3.50 -> 2.77; docs/nmpc.md); 0 is Table 2's "
-        "bound (the paper has no touchdown rows)", 0.0, 3.0)
+        1.0, "deg", "the torso bound (10) is tightened by this much in the prediction and in the "
+        "touchdown rows (the torso's angle plus torso_lookahead_s times its post-impact velocity): "
+        "the plant's torso moves between the 30 ms nodes and at impacts, so a plan at the bound "
+        "overshoots it (swept on the random family: docs/campaign.md; paper: 0)", 0.0, 3.0)
     hip_height_min_m: float = parameter_field(
         0.80, "m", "lower bound of the hip band (11) in double support (the paper's (11) is a "
         "double-support constraint), above the lower of the two ankles", 0.0, 1.04)
