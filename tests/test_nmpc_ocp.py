@@ -248,7 +248,7 @@ def test_descending_swing_rule():
 def test_ascending_theta1_funnel():
     """Stepping up (the swing foot left a lower tread) theta1's upper limit is a funnel: the
     measured theta1 + ascending_theta1_margin_deg, never below Table 2's 30 deg nor above
-    ascending_theta1_max_deg; on the level Table 2's."""
+    stepping_theta1_max_deg; on the level Table 2's."""
     from biped_cosim.components.controller.nmpc import Nmpc
     nmpc = Nmpc(NmpcSettings(jit=False))
     st = nmpc.settings

@@ -151,11 +151,11 @@ class Nmpc:
         low = np.deg2rad(np.array(st.theta_min_deg, dtype=float))
         high = np.deg2rad(np.array(st.theta_max_deg, dtype=float))
         if terrain["dest_z"] < -1e-3:  # stepping down: the stance shank may lean further
-            high[0] = max(high[0], np.deg2rad(st.descending_theta1_max_deg))
+            high[0] = max(high[0], np.deg2rad(st.stepping_theta1_max_deg))
         if from_below or front_higher:  # stepping up: the stance shank may lean as it landed
             # a funnel: the limit starts where the shank is (plus a margin), capped
             funnel = min(float(theta[0]) + np.deg2rad(st.ascending_theta1_margin_deg),
-                         np.deg2rad(st.ascending_theta1_max_deg))
+                         np.deg2rad(st.stepping_theta1_max_deg))
             high[0] = max(high[0], funnel)
         return LAYOUT.pack(theta, theta_dot, p, terrain, limits=(low, high), network=self.network)
 

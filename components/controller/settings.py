@@ -43,10 +43,13 @@ class NmpcSettings:
                                            "lower joint-angle limits (Table 2, our convention)")
     theta_max_deg: tuple = parameter_field(TABLE2_THETA_MAX_DEG, "deg",
                                            "upper joint-angle limits (Table 2, our convention)")
-    descending_theta1_max_deg: float = parameter_field(
-        60.0, "deg", "upper limit of theta1 (stance shank) while the swing foot aims at a lower "
-        "tread; Table 2's 30 deg cannot reach a 0.2 m lower tread (docs/nmpc.md; the paper's own "
-        "descending fixed point (59) has 57.6 deg); 30 is Table 2", 0.0, 90.0)
+    stepping_theta1_max_deg: float = parameter_field(
+        60.0, "deg", "upper limit of theta1 (stance shank) while stepping to another tread: "
+        "stepping down (the destination lower) Table 2's 30 deg cannot reach a 0.2 m lower tread "
+        "(the paper's own descending fixed point (59) has 57.6 deg); stepping up it caps the "
+        "theta1 funnel (ascending_theta1_margin_deg): the shank lands on a higher tread leaning "
+        "past 30 deg (~42 at lift-off after a 0.25 m rise) and a violated limit was corrected "
+        "violently by its L1 penalty (docs/nmpc.md); 30 is Table 2", 0.0, 90.0)
     torque_limit_nm: float = parameter_field(TORQUE_LIMIT_NM, "N.m", "|u_i| limit (8); paper 350",
                                              0.0)
     torso_margin_deg: float = parameter_field(
@@ -181,16 +184,11 @@ class NmpcSettings:
         1.0e4, "1/m", "weight of the LINEAR pull of the swing heel down to the destination tread "
         "at every node, once the heel is past its foothold target; 0 is the paper's cost", 0.0)
     # -- ascending ---------------------------------------------------------------------------
-    ascending_theta1_max_deg: float = parameter_field(
-        60.0, "deg", "cap of the theta1 (stance shank) funnel while stepping up (single support "
-        "after the swing foot left a lower tread; double support with the front foot higher): the "
-        "front shank lands on a higher tread leaning further than Table 2's 30 deg (the swing "
-        "shank's limit is 80; a 0.25 m rise gives ~42 deg at lift-off), and a violated limit was "
-        "corrected violently by its L1 penalty (knee and hip at 350 N m, stance slip: "
-        "docs/nmpc.md, ascending); 30 is Table 2", 0.0, 90.0)
     ascending_theta1_margin_deg: float = parameter_field(
-        1.0, "deg", "while stepping up the theta1 limit is a funnel: the measured theta1 plus "
-        "this, never below Table 2's limit nor above ascending_theta1_max_deg", 0.0, 90.0)
+        1.0, "deg", "while stepping up (single support after the swing foot left a lower tread; "
+        "double support with the front foot higher) the theta1 limit is a funnel: the measured "
+        "theta1 plus this, never below Table 2's limit nor above stepping_theta1_max_deg", 0.0,
+        90.0)
     ascending_destination_rechoice: bool = parameter_field(
         True, "", "while the tread ahead is higher, the swing foot's destination (stance tread or "
         "the next) is chosen afresh at every step while the swing heel is behind the stance ankle "
