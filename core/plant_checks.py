@@ -130,17 +130,19 @@ def stance_cop_x(sample: ContactSample) -> float:
 def zmp_margin(sample: ContactSample, foot_length: float, min_load_n: float = 1.0) -> float:
     """Smallest distance of the stance foot's centre of pressure to its heel or toe (m).
 
-    Negative when outside the foot; -1.0 (a flag value) when the foot carries no load. Below
-    `min_load_n` (N; the checks' force_tolerance) the CoP -u1/F_z is not defined, so the quotient
-    takes min_load_n instead of F_z (at a fall's event F_z is barely positive and -u1/F_z reached
-    -4.7e12 m; a rear foot unloading before its lift-off keeps a margin inside the foot).
+    Negative when outside the foot; -1.0 (a flag value) when the foot carries no load. It is the
+    smaller moment margin about the heel and the toe (N m) over F_z; below `min_load_n` (N; the
+    checks' force_tolerance) over min_load_n instead: the CoP -u1/F_z of a nearly unloaded foot is
+    not defined (at a fall's event it reached -4.7e12 m), so the distance shrinks with the load
+    and keeps its sign (inside or outside).
     """
     fz = sample.stance_force[1]
     if not fz > 0.0:
         return -1.0
-    offset = -sample.stance_ankle_torque / max(fz, min_load_n)
+    u1 = sample.stance_ankle_torque
     back, front = _support(sample, foot_length)
-    return min(offset - back, front - offset) + 0.0   # + 0.0: no -0.0 at the heel
+    moment = min(-u1 - back * fz, front * fz + u1)
+    return moment / max(fz, min_load_n) + 0.0   # + 0.0: no -0.0 at the heel
 
 
 def assumption_margins(sample: ContactSample, terrain: Terrain,

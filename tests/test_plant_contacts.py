@@ -152,7 +152,7 @@ def test_the_support_polygon_is_the_sole_on_the_tread():
     assert assumption_margins(partial, terrain, settings)["stance_toe"] < 0.0
 
 
-def test_the_cop_of_a_nearly_unloaded_foot_is_bounded_by_the_force_tolerance():
+def test_the_cop_margin_of_a_nearly_unloaded_foot_is_bounded_and_keeps_its_sign():
     """At a fall's event F_z is barely positive: -u1 / F_z is no centre of pressure."""
     points = {name: (0.0, 1.0) for name in ("knee_stance", "hip", "head", "knee_swing")}
     points.update(stance_ankle=(0.0, 0.0), swing_ankle=(0.3, 0.2))
@@ -161,6 +161,7 @@ def test_the_cop_of_a_nearly_unloaded_foot_is_bounded_by_the_force_tolerance():
     assert zmp_margin(sample(1e-12, 4.7), 0.2) == pytest.approx(-4.7)   # -u1 / 1 N
     assert zmp_margin(sample(1e-12, 4.7), 0.2, min_load_n=0.0) < -1e12
     assert zmp_margin(sample(1e-12, -1e-13), 0.2) == pytest.approx(1e-13)  # unloading, inside
+    assert zmp_margin(sample(0.5, -0.15), 0.2) == pytest.approx(-0.1 * 0.5)  # 0.1 m past the toe
     assert zmp_margin(sample(2.0, -0.1), 0.2) == pytest.approx(0.05)
     assert zmp_margin(sample(0.0, 0.0), 0.2) == -1.0
 
