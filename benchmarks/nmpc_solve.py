@@ -112,12 +112,14 @@ def main(argv=None) -> int:
         ("sqp-rti (<= 3, early exit)", dict(solver="sqp-rti", rti_iterations=3,
                                             rti_step_tolerance=1.0, jit=False)),
         ("sqp (sqpmethod)", dict(solver="sqp", jit=False)),
+        ("sqp (<= 5 iterations)", dict(solver="sqp", sqp_max_iter=5, jit=False)),
         ("ipopt (Gauss-Newton)", dict(solver="ipopt", ipopt_hessian="gauss-newton", jit=False)),
         ("ipopt (exact Hessian)", dict(solver="ipopt", ipopt_hessian="exact", jit=False)),
     ]
     if args.jit:
-        variants += [(name + " + jit" + (" (default)" if options["solver"] == "sqp" else ""),
-                      dict(options, jit=True)) for name, options in variants[:3]]
+        default = dict(solver="sqp", jit=False)
+        variants += [(name + " + jit" + (" (default)" if options == default else ""),
+                      dict(options, jit=True)) for name, options in variants[:4]]
 
     ocps = {phase: PhaseOcp(base, phase) for phase in (0, 1)}
     # reference: ipopt with the exact Hessian, tightly converged, from the same warm start
