@@ -355,8 +355,8 @@ class HandDerivedBackend:
         for k in range(times.size):
             vector = self._sample_vector(s.phase, states[:, k])
             sample = self._contact_sample(times[k], s.phase, vector, s.torques[0])
-            report.min_zmp_margin = min(report.min_zmp_margin, zmp_margin(sample, self.foot_length,
-                                                                    self.checks.force_tolerance))
+            margin = zmp_margin(sample, self.foot_length, self.checks.force_tolerance)
+            report.min_zmp_margin = min(report.min_zmp_margin, margin)
             report.min_com_vx = min(report.min_com_vx, float(vector[_V_COM]))
             report.points_checked += 1
 

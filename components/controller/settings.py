@@ -205,8 +205,7 @@ class NmpcSettings:
         "capture_point", "", "when lift_off_request becomes true: capture_point (the rear_force "
         "rule and the capture point ahead of the front ankle by lift_off_capture_margin_m), "
         "rear_force (the rear foot's normal force below lift_off_force_fraction of the weight, or "
-        "the COM ahead of the front ankle by lift_off_com_offset_m), never (the "
-        "paper: no rule)")
+        "the COM ahead of the front ankle by lift_off_com_offset_m), never (the paper: no rule)")
     lift_off_capture_margin_m: float = parameter_field(
         0.03, "m", "capture_point rule: the capture point must be this far ahead of the front "
         "ankle (lift_off.py)", -0.5, 0.5)
