@@ -83,9 +83,21 @@ def wait_started(out: Path, process: subprocess.Popen, rows: int, timeout: float
     raise AssertionError(f"{out}: the run did not start ({process.poll()})")
 
 
+def run_state(out: Path) -> dict:
+    """What a run left on disk (for the message of a failed check): its files, run.json's status
+    and the number of rows."""
+    state = {"files": sorted(p.name for p in out.iterdir()) if out.exists() else []}
+    if (out / "run.json").exists():
+        state["run.json status"] = json.loads((out / "run.json").read_text()).get("status")
+    if (out / "results.csv").exists():
+        state["rows"] = (out / "results.csv").read_bytes().count(b"\n")
+    return state
+
+
 def check_interrupted(out: Path, process: subprocess.Popen, what: str) -> dict:
-    _, err = process.communicate(timeout=120)
-    assert process.returncode == 130, (what, process.returncode, err)
+    stdout, err = process.communicate(timeout=120)
+    assert process.returncode == 130, (what, process.returncode, err, stdout[-500:],
+                                       run_state(out))
     summary = json.loads((out / "summary.json").read_text())
     assert summary["status"] == "interrupted", (what, summary["status"], summary.get("error"))
     assert json.loads((out / "run.json").read_text())["status"] == "interrupted", what
