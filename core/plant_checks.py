@@ -119,6 +119,14 @@ def _support(sample: ContactSample, foot_length: float) -> tuple[float, float]:
     return sample.stance_support if sample.stance_support is not None else (0.0, foot_length)
 
 
+def _tipping_moments(sample: ContactSample, foot_length: float) -> tuple[float, float]:
+    """The stance foot's moment margins (N m) about its heel and its toe (the support's ends):
+    >= 0 while the centre of pressure is on that side of the edge."""
+    fz, u1 = sample.stance_force[1], sample.stance_ankle_torque
+    back, front = _support(sample, foot_length)
+    return -u1 - back * fz, front * fz + u1
+
+
 def stance_cop_x(sample: ContactSample) -> float:
     """x of the stance foot's centre of pressure (m); nan without load."""
     fz = sample.stance_force[1]
@@ -139,10 +147,7 @@ def zmp_margin(sample: ContactSample, foot_length: float, min_load_n: float = 1.
     fz = sample.stance_force[1]
     if not fz > 0.0:
         return -1.0
-    u1 = sample.stance_ankle_torque
-    back, front = _support(sample, foot_length)
-    moment = min(-u1 - back * fz, front * fz + u1)
-    return moment / max(fz, min_load_n) + 0.0   # + 0.0: no -0.0 at the heel
+    return min(_tipping_moments(sample, foot_length)) / max(fz, min_load_n) + 0.0  # no -0.0
 
 
 def assumption_margins(sample: ContactSample, terrain: Terrain,
@@ -154,11 +159,10 @@ def assumption_margins(sample: ContactSample, terrain: Terrain,
     eps_m = settings.force_tolerance * w
     eps_x = settings.penetration_tolerance
     fx, fz = sample.stance_force
-    u1 = sample.stance_ankle_torque
-    back, front = _support(sample, w)
+    heel, toe = _tipping_moments(sample, w)
     margins = {
-        "stance_heel": -u1 - back * fz + eps_m,
-        "stance_toe": front * fz + u1 + eps_m,
+        "stance_heel": heel + eps_m,
+        "stance_toe": toe + eps_m,
         "stance_friction": mu * fz - abs(fx) + eps_f,
     }
     if sample.phase == SINGLE_SUPPORT:
