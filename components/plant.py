@@ -219,7 +219,9 @@ OUTPUT_PORTS = (
     _real("com_z", "m", "centre of mass z, world"),
     _real("com_vx", "m/s", "centre of mass velocity x"),
     _real("com_vz", "m/s", "centre of mass velocity z"),
-    _real("stance_cop_x", "m", "centre of pressure of the stance (ankle-actuated) foot, world x"),
+    _real("stance_cop_x", "m", "centre of pressure of the stance (ankle-actuated) foot, world x "
+                               "(its ankle's x while it carries at most the checks' force "
+                               "tolerance, 1 N)"),
     _real("stance_fx", "N", "ground force on the stance foot, x"),
     _real("stance_fz", "N", "ground force on the stance foot, z"),
     _real("front_cop_x", "m", "front foot's centre of pressure (its heel) in double support, "
@@ -454,7 +456,7 @@ class Plant(Component):
         out["hip_x"], out["hip_z"] = (float(v) for v in points["hip"])
         out["com_x"], out["com_z"] = snapshot.com
         out["com_vx"], out["com_vz"] = snapshot.com_velocity
-        cop = stance_cop_x(sample)
+        cop = stance_cop_x(sample, self.checks.force_tolerance)
         out["stance_cop_x"] = float(cop) if math.isfinite(cop) else float(points["stance_ankle"][0])
         out["stance_fx"], out["stance_fz"] = sample.stance_force
         if s.phase == DOUBLE_SUPPORT:

@@ -127,10 +127,12 @@ def _tipping_moments(sample: ContactSample, foot_length: float) -> tuple[float, 
     return -u1 - back * fz, front * fz + u1
 
 
-def stance_cop_x(sample: ContactSample) -> float:
-    """x of the stance foot's centre of pressure (m); nan without load."""
+def stance_cop_x(sample: ContactSample, min_load_n: float = 0.0) -> float:
+    """x of the stance foot's centre of pressure (m); nan while the foot carries at most
+    `min_load_n` (N; the checks' force_tolerance): -u1 / F_z of a nearly unloaded foot is no
+    centre of pressure (at a fall's event it reached -4.7e12 m)."""
     fz = sample.stance_force[1]
-    if not fz > 0:
+    if not fz > max(min_load_n, 0.0):
         return math.nan
     return sample.points["stance_ankle"][0] - sample.stance_ankle_torque / fz
 
@@ -245,7 +247,7 @@ def describe_violation(name: str, sample: ContactSample, terrain: Terrain,
     when = f"at t={sample.t:.4f} s"
     foot = "rear (stance) foot" if sample.phase == DOUBLE_SUPPORT else "stance foot"
     if name in ("stance_heel", "stance_toe"):
-        cop = stance_cop_x(sample)
+        cop = stance_cop_x(sample, settings.force_tolerance)
         where = (f"x={cop:.4f} m" if math.isfinite(cop) else
                  f"(ankle torque {sample.stance_ankle_torque:.3g} N.m with normal force "
                  f"{fz:.3g} N)")

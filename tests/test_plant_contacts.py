@@ -1,13 +1,15 @@
 """Unilateral contacts (issue 10): the ground pushes, never pulls; and landings with the toe over
 a tread's end (min_sole_on_tread)."""
 
+import math
+
 import numpy as np
 import pytest
 
 from biped_cosim.components.reference_gait import walk
 from biped_cosim.core.plant_checks import (CheckSettings, ContactSample, assumption_margins,
                                            classify_landing, resolve_impact, sole_support,
-                                           zmp_margin)
+                                           stance_cop_x, zmp_margin)
 from biped_cosim.core.terrain import Terrain
 from biped_cosim.validation.checks import sample_states
 from plant_situations import MODEL, dsp_torques, make_plant, recording, set_torques
@@ -152,7 +154,7 @@ def test_the_support_polygon_is_the_sole_on_the_tread():
     assert assumption_margins(partial, terrain, settings)["stance_toe"] < 0.0
 
 
-def test_the_cop_margin_of_a_nearly_unloaded_foot_is_bounded_and_keeps_its_sign():
+def test_the_cop_of_a_nearly_unloaded_foot_is_bounded_and_keeps_its_sign():
     """At a fall's event F_z is barely positive: -u1 / F_z is no centre of pressure."""
     points = {name: (0.0, 1.0) for name in ("knee_stance", "hip", "head", "knee_swing")}
     points.update(stance_ankle=(0.0, 0.0), swing_ankle=(0.3, 0.2))
@@ -164,6 +166,9 @@ def test_the_cop_margin_of_a_nearly_unloaded_foot_is_bounded_and_keeps_its_sign(
     assert zmp_margin(sample(0.5, -0.15), 0.2) == pytest.approx(-0.1 * 0.5)  # 0.1 m past the toe
     assert zmp_margin(sample(2.0, -0.1), 0.2) == pytest.approx(0.05)
     assert zmp_margin(sample(0.0, 0.0), 0.2) == -1.0
+    assert math.isnan(stance_cop_x(sample(1e-12, 4.7), min_load_n=1.0))  # no centre of pressure
+    assert stance_cop_x(sample(1e-12, 4.7)) < -1e12                      # what -u1 / F_z gives
+    assert stance_cop_x(sample(2.0, -0.1), min_load_n=1.0) == pytest.approx(0.05)
 
 
 def test_min_sole_on_tread_reaches_the_plants_checks():
