@@ -19,6 +19,7 @@ from biped_cosim.interface.component import parameter_field
 from biped_cosim.core.robot import TABLE2_THETA_MAX_DEG, TABLE2_THETA_MIN_DEG, TORQUE_LIMIT_NM
 
 SOLVERS = ("sqp-rti", "sqp", "ipopt")
+QP_OPTIONS = ("library", "mpc")
 MODELS = ("exact", "rbf")
 LIFT_OFF_RULES = ("rear_force", "capture_point", "never")
 
@@ -228,6 +229,10 @@ class NmpcSettings:
     sqp_max_iter: int = parameter_field(15, "1", "iterations of the sqp solver", 1, 1000)
     ipopt_hessian: str = parameter_field("gauss-newton", "", "ipopt's Hessian: gauss-newton or "
                                          "exact")
+    qp_options: str = parameter_field(
+        "library", "", "qpOASES's options for the SQP's QPs: library (its defaults) or mpc (close "
+        "to its MPC preset, solver.FAST_QPOASES: half the solve time, the same solutions to "
+        "1e-12 N m; docs/nmpc.md)")
     torque_projection: bool = parameter_field(
         True, "", "project the applied torque onto the OCP's own constraints at the measured state "
         "(linear in it; safety.py) when the SQP stopped short of them")
@@ -269,7 +274,7 @@ class NmpcSettings:
                 >= 0.5 * (self.theta_max_deg[2] - self.theta_min_deg[2])):
             problems.append("torso_margin_deg leaves no room inside the torso limits")
         choices = dict(solver=SOLVERS, model=MODELS, lift_off_rule=LIFT_OFF_RULES,
-                       ipopt_hessian=("gauss-newton", "exact"))
+                       ipopt_hessian=("gauss-newton", "exact"), qp_options=QP_OPTIONS)
         for name, allowed in choices.items():
             if getattr(self, name) not in allowed:
                 problems.append(f"{name} must be one of {', '.join(allowed)}; got "

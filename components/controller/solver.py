@@ -76,6 +76,16 @@ def quiet_native_stdout(descriptors=(1,)):
 
 _QUIET_QPOASES = {"printLevel": "none", "error_on_fail": False, "enableRamping": False,
                   "enableFarBounds": False}
+#: qpOASES for the SQP's QPs by `qp_options`: "library", its defaults; "mpc", close to its MPC
+#: preset (Options::setToMPC): equality rows handled as such, every bound inactive at the start,
+#: no iterative refinement, drift correction, Cholesky refactorisation, flipping bounds or
+#: nonzero-curvature tests. On the 134 replayed problems of benchmarks/nmpc_solve.py "mpc" halves
+#: the solve time with the same solutions (first torques within 1e-12 N m; docs/nmpc.md).
+FAST_QPOASES = dict(_QUIET_QPOASES, nWSR=500, enableEqualities=True,
+                    initialStatusBounds="inactive", numRefinementSteps=0, enableNZCTests=False,
+                    enableFlippingBounds=False, enableDriftCorrection=0,
+                    enableCholeskyRefactorisation=0)
+QPOASES_OPTIONS = {"library": dict(_QUIET_QPOASES, nWSR=500), "mpc": FAST_QPOASES}
 
 
 @dataclass
@@ -112,6 +122,7 @@ class RealTimeIteration(_Base):
 
     def __init__(self, ocp: PhaseOcp, iterations: int = 1, step_tolerance: float = 1e-6):
         super().__init__(ocp)
+        self.qp_options = dict(QPOASES_OPTIONS[self.settings.qp_options])
         self.iterations = iterations
         self.step_tolerance = step_tolerance
         jac = ca.jacobian(ocp.g, ocp.w)
@@ -124,7 +135,7 @@ class RealTimeIteration(_Base):
 
     def _new_qp(self) -> ca.Function:
         with quiet_native_stdout():
-            return ca.conic("rti_qp", "qpoases", self._qp_structure, dict(_QUIET_QPOASES, nWSR=500))
+            return ca.conic("rti_qp", "qpoases", self._qp_structure, self.qp_options)
 
     def solve(self, P, w_guess, lam_guess=None) -> SolveResult:
         start = time.perf_counter()
@@ -176,7 +187,8 @@ class SqpMethod(_Base):
         self._nlp_function = ca.Function("nlp", [ocp.w, ocp.P], [ocp.f, ocp.g], ["x", "p"],
                                          ["f", "g"])
         self._options = {
-            "qpsol": "qpoases", "qpsol_options": dict(_QUIET_QPOASES, nWSR=500),
+            "qpsol": "qpoases",
+            "qpsol_options": dict(QPOASES_OPTIONS[self.settings.qp_options]),
             "hess_lag": hess, "jac_fg": jac_fg, "max_iter": max_iter, "print_time": False,
             "print_header": False, "print_iteration": False, "print_status": False,
             "error_on_fail": False, "tol_pr": 1e-6, "tol_du": self.settings.sqp_tol_du,
