@@ -31,9 +31,12 @@ def oscillator_config(directory: Path) -> Path:
 
 
 def nmpc_config(directory: Path) -> Path:
-    """The paper's closed loop without the identifier (its off-line training only delays the
-    start; the controller runs the exact model), for 20 s: signals land inside solves."""
-    config = read_config_file(ROOT / "configs" / "paper_stairs.toml")
+    """The closed loop on flat ground without the identifier (its off-line training only delays
+    the start; the controller runs the exact model), for 20 s: signals land inside solves. On
+    flat ground the robot walks the whole time (on the paper's stairs it fell at 1.83 s, and a
+    signal could arrive as the finished process shut down, with Python's handlers already reset:
+    return code -2)."""
+    config = read_config_file(ROOT / "configs" / "flat_ground.toml")
     config["instances"].pop("identifier")
     config["order"] = [n for n in config["order"] if n != "identifier"]
     config["connections"] = [c for c in config["connections"] if "identifier." not in c]
