@@ -231,8 +231,8 @@ class NmpcSettings:
                                          "exact")
     qp_options: str = parameter_field(
         "library", "", "qpOASES's options for the SQP's QPs: library (its defaults) or mpc (close "
-        "to its MPC preset, solver.FAST_QPOASES: half the solve time, the same solutions to "
-        "1e-12 N m; docs/nmpc.md)")
+        "to its MPC preset, solver.FAST_QPOASES: half the solve time, the same torque errors; "
+        "docs/nmpc.md)")
     torque_projection: bool = parameter_field(
         True, "", "project the applied torque onto the OCP's own constraints at the measured state "
         "(linear in it; safety.py) when the SQP stopped short of them")

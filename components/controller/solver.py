@@ -80,12 +80,12 @@ _QUIET_QPOASES = {"printLevel": "none", "error_on_fail": False, "enableRamping":
 #: preset (Options::setToMPC): equality rows handled as such, every bound inactive at the start,
 #: no iterative refinement, drift correction, Cholesky refactorisation, flipping bounds or
 #: nonzero-curvature tests. On the 134 replayed problems of benchmarks/nmpc_solve.py "mpc" halves
-#: the solve time with the same solutions (first torques within 1e-12 N m; docs/nmpc.md).
-FAST_QPOASES = dict(_QUIET_QPOASES, nWSR=500, enableEqualities=True,
-                    initialStatusBounds="inactive", numRefinementSteps=0, enableNZCTests=False,
-                    enableFlippingBounds=False, enableDriftCorrection=0,
-                    enableCholeskyRefactorisation=0)
-QPOASES_OPTIONS = {"library": dict(_QUIET_QPOASES, nWSR=500), "mpc": FAST_QPOASES}
+#: the solve time with the same torque errors (docs/nmpc.md).
+LIBRARY_QPOASES = dict(_QUIET_QPOASES, nWSR=500)
+FAST_QPOASES = dict(LIBRARY_QPOASES, enableEqualities=True, initialStatusBounds="inactive",
+                    numRefinementSteps=0, enableNZCTests=False, enableFlippingBounds=False,
+                    enableDriftCorrection=0, enableCholeskyRefactorisation=0)
+QPOASES_OPTIONS = {"library": LIBRARY_QPOASES, "mpc": FAST_QPOASES}
 
 
 @dataclass
