@@ -59,21 +59,25 @@ def first_torque(ocp: PhaseOcp, w, P) -> np.ndarray:
     return np.asarray(ocp.evaluate(w, P)[0])[:, 0]
 
 
-def measure_variant(name: str, settings: NmpcSettings, problems, u_ref) -> dict:
-    """Build `settings`' solvers and replay `problems` through them: the row of the table
-    (solve ms median / p95 / max, failures, first-torque error against `u_ref`, build s)."""
+def measure_variant(name: str, settings: NmpcSettings, problems, u_ref,
+                    solver_options: dict | None = None) -> dict:
+    """Build `settings`' solvers (with `solver_options`, the keyword arguments of its solver
+    class: iterations / step_tolerance of sqp-rti, hessian of ipopt) and replay `problems` through
+    them: the row of the table (solve ms median / p95 / max, failures, first-torque error against
+    `u_ref`, build s)."""
+    options = solver_options or {}
     compile_start = time.perf_counter()
     codegen.COMPILE_SECONDS.clear()
     solvers = {}
     for phase in (0, 1):
         ocp = PhaseOcp(settings, phase)
         if settings.solver == "sqp-rti":
-            solvers[phase] = (ocp, RealTimeIteration(ocp, settings.rti_iterations,
-                                                     settings.rti_step_tolerance))
+            solvers[phase] = (ocp, RealTimeIteration(ocp, **{"iterations": 1, "step_tolerance": 0.0,
+                                                              **options}))
         elif settings.solver == "sqp":
             solvers[phase] = (ocp, SqpMethod(ocp, settings.sqp_max_iter))
         else:
-            solvers[phase] = (ocp, Ipopt(ocp, settings.ipopt_hessian))
+            solvers[phase] = (ocp, Ipopt(ocp, **options))
     build_s = time.perf_counter() - compile_start
     compile_s = sum(codegen.COMPILE_SECONDS.values())
     times, failures, errors = [], 0, []
@@ -108,19 +112,21 @@ def main(argv=None) -> int:
 
     # without "+ jit" the functions stay interpreted (jit = False; the controller's default is
     # jit = True, the "sqp ... + jit" row)
+    # (name, settings changes, solver-class options)
     variants = [
-        ("sqp-rti (1 iteration)", dict(solver="sqp-rti", rti_iterations=1, jit=False)),
-        ("sqp-rti (<= 3, early exit)", dict(solver="sqp-rti", rti_iterations=3,
-                                            rti_step_tolerance=1.0, jit=False)),
-        ("sqp (sqpmethod)", dict(solver="sqp", jit=False)),
-        ("sqp (<= 5 iterations)", dict(solver="sqp", sqp_max_iter=5, jit=False)),
-        ("ipopt (Gauss-Newton)", dict(solver="ipopt", ipopt_hessian="gauss-newton", jit=False)),
-        ("ipopt (exact Hessian)", dict(solver="ipopt", ipopt_hessian="exact", jit=False)),
+        ("sqp-rti (1 iteration)", dict(solver="sqp-rti", jit=False), {}),
+        ("sqp-rti (<= 3, early exit)", dict(solver="sqp-rti", jit=False),
+         dict(iterations=3, step_tolerance=1.0)),
+        ("sqp (sqpmethod)", dict(solver="sqp", jit=False), {}),
+        ("sqp (<= 5 iterations)", dict(solver="sqp", sqp_max_iter=5, jit=False), {}),
+        ("ipopt (Gauss-Newton)", dict(solver="ipopt", jit=False), dict(hessian="gauss-newton")),
+        ("ipopt (exact Hessian)", dict(solver="ipopt", jit=False), dict(hessian="exact")),
     ]
     if args.jit:
         default = dict(solver="sqp", jit=False)
-        variants += [(name + " + jit" + (" (default)" if options == default else ""),
-                      dict(options, jit=True)) for name, options in variants[:4]]
+        variants += [(name + " + jit" + (" (default)" if changes == default else ""),
+                      dict(changes, jit=True), options)
+                     for name, changes, options in variants[:4]]
 
     ocps = {phase: PhaseOcp(base, phase) for phase in (0, 1)}
     # reference: ipopt with the exact Hessian, tightly converged, from the same warm start
@@ -136,8 +142,8 @@ def main(argv=None) -> int:
                                                            "Solved_To_Acceptable_Level")
         u_ref.append(first_torque(ocp, np.asarray(r["x"]).ravel(), P) if ok else None)
 
-    rows = [measure_variant(name, base.with_(**options), problems, u_ref)
-            for name, options in variants]
+    rows = [measure_variant(name, base.with_(**changes), problems, u_ref, options)
+            for name, changes, options in variants]
     # the default solver with qp_options = "mpc" (solver.FAST_QPOASES), side by side
     rows.append(measure_variant("sqp" + (" + jit" if args.jit else "") + ", qp_options mpc",
                                 base.with_(solver="sqp", jit=args.jit, qp_options="mpc"),

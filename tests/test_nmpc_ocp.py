@@ -14,7 +14,10 @@ from biped_cosim.components.controller.ocp import (DOUBLE_SUPPORT, LAYOUT, SINGL
 from biped_cosim.components.controller.touchdown import touchdown_maps
 from biped_cosim.components.controller.settings import NmpcSettings
 from biped_cosim.components.controller.solver import Ipopt, RealTimeIteration, SqpMethod
-from biped_cosim.components.controller.terrain_view import StairReading, TerrainView
+from biped_cosim.components.controller.terrain_view import (
+    DESCENDING_SWING_ROOM_M, DESCENDING_SWING_SPEED_MPS, HIP_FLOOR_M, StairReading, TerrainView)
+from biped_cosim.components.controller.nmpc import (DESCENDING_SPEED_FACTOR, FOOTHOLD_OFFSET_M,
+                                                    THETA1_FUNNEL_MARGIN_DEG)
 
 SETTINGS = NmpcSettings()
 MODEL = BipedModel()
@@ -30,7 +33,7 @@ def flat_parameters(theta=MID_STANCE, theta_dot=MID_STANCE_RATE, phase=SINGLE_SU
     front = points["ankle_swing"][1] if phase == DOUBLE_SUPPORT else None
     terrain = view.parameters(reading, 0.0, points["hip"][1], front, "here")
     terrain.update(v_ref=0.35, w_v=SETTINGS.com_velocity_weight, w_f=SETTINGS.foothold_weight,
-                   xi_offset=SETTINGS.foothold_offset_m, w_td=SETTINGS.touchdown_weight,
+                   xi_offset=FOOTHOLD_OFFSET_M, w_td=SETTINGS.foothold_weight,
                    lift_flag=0.0, td_enable=1.0)
     maps = touchdown_maps(MODEL, theta, theta_dot, theta, theta_dot)
     return LAYOUT.pack(theta, theta_dot, MODEL.p, terrain, maps)
@@ -178,7 +181,7 @@ def test_descending_terrain_parameters():
     view.update(reading)
     down = view.parameters(reading, 0.6, 1.0, None, "ahead")
     assert down["dest_z"] == pytest.approx(-0.2)
-    assert down["hip_low"] >= settings.single_support_hip_floor_m - 1e-12
+    assert down["hip_low"] >= HIP_FLOOR_M - 1e-12
     assert settings.beta_min == 4.0
     terrain = {"y_start": 0.0, "dest_z": 0.0, "h_apex": 0.06, "dest_lo": 0.0}
     row = lambda beta: float(SwingGeometry(NmpcSettings(beta_min=beta), 0.2).velocity_envelopes(
@@ -187,30 +190,30 @@ def test_descending_terrain_parameters():
 
 
 def test_descending_velocity_reference():
-    """v_ref is scaled by descending_velocity_factor while a lower tread is ahead, not on the
+    """v_ref is scaled by DESCENDING_SPEED_FACTOR while a lower tread is ahead, not on the
     level."""
     from biped_cosim.components.controller.nmpc import Nmpc
     nmpc = Nmpc(NmpcSettings(jit=False))
     level = StairReading(0.0, 0.0, 0.0, 50.0, 0.0, 50.0, 1000.0)
     down = StairReading(0.0, 0.2, 0.2, 0.3, 0.1, 0.3, 0.4)
     v_ref = LAYOUT.slices["v_ref"]
-    for reading, factor in ((level, 1.0), (down, nmpc.settings.descending_velocity_factor)):
+    for reading, factor in ((level, 1.0), (down, DESCENDING_SPEED_FACTOR)):
         nmpc.reset()
         P = nmpc.parameters(MID_STANCE, MID_STANCE_RATE, SINGLE_SUPPORT, reading)
         assert P[v_ref][0] == pytest.approx(factor * nmpc.settings.com_velocity_reference_mps)
     # the swing foot leaving a higher tread (the step off the last tread) is a descending step too
     nmpc.reset()
     P = nmpc.parameters(MID_STANCE, MID_STANCE_RATE, SINGLE_SUPPORT, level, swing_start_z=0.1)
-    assert P[v_ref][0] == pytest.approx(nmpc.settings.descending_velocity_factor
+    assert P[v_ref][0] == pytest.approx(DESCENDING_SPEED_FACTOR
                                         * nmpc.settings.com_velocity_reference_mps)
-    assert nmpc.settings.descending_velocity_factor < 1.0
+    assert DESCENDING_SPEED_FACTOR < 1.0
 
 
 def test_descending_swing_rule():
     """Descending (docs/nmpc.md 4b): the halves of (12)-(13) switch at the nose, not at the stance
     ankle; (12) scales with max(v_COM, swing_v_floor) (the paper's (12) pins the foot at v_COM = 0);
     its lower bound fades out before the far end of the lower tread's window. The terrain view
-    sets these only while the destination is lower."""
+    sets these only while the destination is lower, and not with descending_swing_rules off."""
     settings = NmpcSettings()
     view = TerrainView(settings)
     reading = StairReading(0.0, 0.6, 0.6, 0.3, 0.4, 0.3, 0.35)
@@ -218,9 +221,14 @@ def test_descending_swing_rule():
     down = view.parameters(reading, 0.6, 1.0, None, "ahead")
     level = view.parameters(reading, 0.6, 1.0, None, "here")
     assert down["x_switch"] == pytest.approx(0.3 + settings.edge_margin_m)
-    assert down["swing_v_floor"] == settings.descending_swing_speed_mps > 0.0
-    assert down["swing_room"] == settings.descending_swing_room_m > 0.0
+    assert down["swing_v_floor"] == DESCENDING_SWING_SPEED_MPS > 0.0
+    assert down["swing_room"] == DESCENDING_SWING_ROOM_M > 0.0
     assert level["x_switch"] == level["swing_v_floor"] == level["swing_room"] == 0.0
+    off = TerrainView(NmpcSettings(descending_swing_rules=False))
+    off.update(reading)
+    paper = off.parameters(reading, 0.6, 1.0, None, "ahead")
+    assert paper["dest_z"] == pytest.approx(-0.2)
+    assert paper["x_switch"] == paper["swing_v_floor"] == paper["swing_room"] == 0.0
     geometry = SwingGeometry(settings, 0.2)
     terrain = {"y_start": 0.0, "dest_z": -0.2, "h_apex": 0.06, "dest_lo": 0.3, "dest_hi": 0.65}
     rows = lambda ankle, velocity, vx, extra: np.array(geometry.velocity_envelopes(
@@ -247,21 +255,20 @@ def test_descending_swing_rule():
 
 def test_ascending_theta1_funnel():
     """Stepping up (the swing foot left a lower tread) theta1's upper limit is a funnel: the
-    measured theta1 + ascending_theta1_margin_deg, never below Table 2's 30 deg nor above
+    measured theta1 + THETA1_FUNNEL_MARGIN_DEG, never below Table 2's 30 deg nor above
     stepping_theta1_max_deg; on the level Table 2's."""
     from biped_cosim.components.controller.nmpc import Nmpc
     nmpc = Nmpc(NmpcSettings(jit=False))
-    st = nmpc.settings
     up = StairReading(0.0, 0.2, 0.2, 0.35, 0.4, 0.35, 0.3)
     high = LAYOUT.slices["theta_high"]
     leaning = np.array(MID_STANCE, dtype=float)
     leaning[0] = np.deg2rad(42.0)
     P = nmpc.parameters(leaning, MID_STANCE_RATE, SINGLE_SUPPORT, up, swing_start_z=0.0)
-    assert np.rad2deg(P[high][0]) == pytest.approx(42.0 + st.ascending_theta1_margin_deg)
+    assert np.rad2deg(P[high][0]) == pytest.approx(42.0 + THETA1_FUNNEL_MARGIN_DEG)
     nmpc.reset()
     P = nmpc.parameters(MID_STANCE, MID_STANCE_RATE, SINGLE_SUPPORT, up, swing_start_z=0.0)
     assert np.rad2deg(P[high][0]) == pytest.approx(max(30.0, np.rad2deg(MID_STANCE[0])
-                                                       + st.ascending_theta1_margin_deg))
+                                                       + THETA1_FUNNEL_MARGIN_DEG))
     nmpc.reset()
     level = StairReading(0.0, 0.0, 0.0, 50.0, 0.0, 50.0, 1000.0)
     P = nmpc.parameters(leaning, MID_STANCE_RATE, SINGLE_SUPPORT, level, swing_start_z=0.0)
@@ -270,12 +277,12 @@ def test_ascending_theta1_funnel():
 
 def test_narrow_tread_landing_window():
     """A tread ahead shorter than the foot plus both edge margins gets a one-point window at its
-    centre (narrow_tread_centering), else none."""
+    centre; one shorter than the foot plus one margin gets none."""
     reading = StairReading(0.0, 0.0, 0.0, 0.3, 0.2, 0.3, 0.25)
     window = TerrainView(NmpcSettings()).landing_windows(reading)["ahead"]
     assert window[0] == pytest.approx(window[1]) == pytest.approx(0.3 + 0.025)
-    low, high = TerrainView(NmpcSettings(narrow_tread_centering=False)).landing_windows(
-        reading)["ahead"]
+    too_short = StairReading(0.0, 0.0, 0.0, 0.3, 0.2, 0.3, 0.21)
+    low, high = TerrainView(NmpcSettings()).landing_windows(too_short)["ahead"]
     assert high < low
 
 
@@ -283,15 +290,15 @@ def test_descending_rear_corner_release_and_y0():
     """Descending (docs/nmpc.md 4b): once the swing leg is past the stance tread's rear up-step
     corner, (14) for it is dropped (it kept the swing ankle above the stance tread); after leaving a
     higher tread, y0 and H_m of (12)-(13) come from the stance tread once the heel is past its rear
-    edge. Both only while the destination is lower; the flags restore the previous reading."""
+    edge. Both only while the destination is lower; descending_swing_rules = false keeps (14)
+    and the higher tread's y0."""
     from biped_cosim.components.controller.nmpc import Nmpc
     from biped_cosim.components.controller.terrain_view import NO_CORNER_Z
     below = StairReading(-1.0, 0.0, 0.0, -0.5, 0.2, -0.5, 1.0)  # a flight up to a landing
     landing = StairReading(0.0, 0.2, 0.2, 0.5, 0.0, 0.5, 0.4)  # on the landing, a lower tread ahead
     values = {}
     for flags in (True, False):
-        nmpc = Nmpc(NmpcSettings(jit=False, descending_rear_corner_release=flags,
-                                 descending_y0_stance=flags))
+        nmpc = Nmpc(NmpcSettings(jit=False, descending_swing_rules=flags))
         nmpc.terrain.update(below)
         nmpc.memory.update(destination="ahead", destination_stance=0.0)
         P = nmpc.parameters(MID_STANCE, MID_STANCE_RATE, SINGLE_SUPPORT, landing,

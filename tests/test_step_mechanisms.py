@@ -5,11 +5,12 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from biped_cosim.components.controller.lift_off import DoubleSupportState, lift_off_requested
+from biped_cosim.components.controller.lift_off import (LIFT_OFF_CAPTURE_MARGIN_M,
+                                                       DoubleSupportState, lift_off_requested)
 from biped_cosim.components.controller.ocp import SwingGeometry
 from biped_cosim.components.controller.settings import NmpcSettings
 
-FUNNEL = NmpcSettings(landing_funnel_height_m=0.03, landing_velocity_ratio=0.3)
+FUNNEL = NmpcSettings(landing_funnel_height_m=0.03)
 TREAD = {"dest_z": 0.2, "dest_lo": 0.3}  # a tread 0.2 m up, its riser 0.3 m ahead
 
 
@@ -58,7 +59,8 @@ def double_support(com_x, com_vx, rear_force=0.0):
 
 
 def test_capture_point_lift_off_waits_for_the_capture_point():
-    st = NmpcSettings(lift_off_rule="capture_point", lift_off_capture_margin_m=0.03)
+    st = NmpcSettings(lift_off_rule="capture_point")
+    assert LIFT_OFF_CAPTURE_MARGIN_M == pytest.approx(0.03)
     omega = np.sqrt(9.81 / 0.8)
     # rear foot unloaded but the capture point 1 cm behind the front ankle: stay in double support
     behind = double_support(0.30 - 0.10, (0.10 - 0.01) * omega)

@@ -7,12 +7,12 @@ motion that follows starts with a continuous ground force.
 
 Rules (`NmpcSettings.lift_off_rule`):
 * ``rear_force``: the rear foot's normal force under this step's double-support solution is below
-  `lift_off_force_fraction` of the weight, or the COM is already ahead of the front ankle by
-  `lift_off_com_offset_m` (a short step can leave the rear foot loaded while the COM leaves the
+  `LIFT_OFF_FORCE_FRACTION` of the weight, or the COM is already ahead of the front ankle by
+  `LIFT_OFF_COM_OFFSET_M` (a short step can leave the rear foot loaded while the COM leaves the
   support);
 * ``capture_point``: the ``rear_force`` rule, and the capture point (divergent component of
   motion, x + xdot / omega with omega = sqrt(g / z) of the COM above the front ankle) at least
-  `lift_off_capture_margin_m` ahead of the front ankle: on the front foot alone the ankle torque
+  `LIFT_OFF_CAPTURE_MARGIN_M` ahead of the front ankle: on the front foot alone the ankle torque
   can only hold a capture point inside that foot (Pratt et al. 2006, Englsberger et al. 2015);
   lifting off with it behind the front ankle stalls the robot there and it falls back (default);
 * ``never``: the paper's (missing) rule: the robot stays in double support.
@@ -23,6 +23,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from biped_cosim.components.controller.settings import NmpcSettings
+
+LIFT_OFF_FORCE_FRACTION = 0.03  # rear normal force / weight below which the rear foot may lift
+LIFT_OFF_COM_OFFSET_M = 0.02  # m: the COM this far ahead of the front ankle also lifts off
+LIFT_OFF_CAPTURE_MARGIN_M = 0.03  # m: the capture point at least this far ahead of the front ankle
 
 
 @dataclass(frozen=True)
@@ -44,13 +48,13 @@ class DoubleSupportState:
 
 def lift_off_requested(settings: NmpcSettings, state: DoubleSupportState) -> bool:
     rule = settings.lift_off_rule
-    rear_force = (state.rear_normal_force_n <= settings.lift_off_force_fraction * state.weight_n
-                  or state.com_x_m >= state.front_ankle_x_m + settings.lift_off_com_offset_m)
+    rear_force = (state.rear_normal_force_n <= LIFT_OFF_FORCE_FRACTION * state.weight_n
+                  or state.com_x_m >= state.front_ankle_x_m + LIFT_OFF_COM_OFFSET_M)
     if rule == "rear_force":
         return rear_force
     if rule == "capture_point":
         return rear_force and (state.capture_point_x_m
-                               >= state.front_ankle_x_m + settings.lift_off_capture_margin_m)
+                               >= state.front_ankle_x_m + LIFT_OFF_CAPTURE_MARGIN_M)
     if rule == "never":
         return False
     raise ValueError(f"unknown lift_off_rule {rule!r}")

@@ -34,6 +34,14 @@ from biped_cosim.core.robot import RobotParameters
 
 #: at most this many SQP iterations right after a phase change (cold start; stops when converged)
 TRANSITION_ITERATIONS = 30
+#: m: the foothold target is the COM's capture point plus this (step placement, foothold_weight)
+FOOTHOLD_OFFSET_M = 0.10
+#: v_ref is multiplied by this while a lower tread is ahead or aimed at, or the swing foot leaves a
+#: higher tread (descending, the COM must not pass the stance toe before the foot is down)
+DESCENDING_SPEED_FACTOR = 0.7
+#: deg: stepping up, theta1's upper limit is the measured theta1 plus this (a funnel), between
+#: Table 2's limit and stepping_theta1_max_deg
+THETA1_FUNNEL_MARGIN_DEG = 1.0
 
 
 @dataclass
@@ -121,18 +129,18 @@ class Nmpc:
         terrain = self.terrain.parameters(reading, swing_start_z, points["hip"][1], front_z,
                                           destination)
         terrain.update(v_ref=st.com_velocity_reference_mps, w_v=st.com_velocity_weight,
-                       w_f=st.foothold_weight, xi_offset=st.foothold_offset_m,
-                       w_td=st.touchdown_weight, lift_flag=0.0, td_enable=1.0)
+                       w_f=st.foothold_weight, xi_offset=FOOTHOLD_OFFSET_M,
+                       w_td=st.foothold_weight, lift_flag=0.0, td_enable=1.0)
         if phase == SINGLE_SUPPORT:
             terrain["lift_flag"] = self._lift_flag(theta, theta_dot, reading)
-        if (phase == SINGLE_SUPPORT and st.descending_rear_corner_release
+        if (phase == SINGLE_SUPPORT and st.descending_swing_rules
                 and terrain["dest_z"] < -1e-3 and terrain["corner1_z"] > NO_CORNER_Z + 1.0
                 and min(points["ankle_swing"][0], points["knee_swing"][0])
                 > terrain["corner1_x"] + st.edge_margin_m):
             # stepping down past the stance tread's rear corner: (14) for it would keep the swing
             # ankle above the stance tread (docs/nmpc.md 4b, the rear corner release)
             terrain["corner1_z"] = NO_CORNER_Z
-        if (phase == SINGLE_SUPPORT and st.descending_y0_stance and terrain["dest_z"] < -1e-3
+        if (phase == SINGLE_SUPPORT and st.descending_swing_rules and terrain["dest_z"] < -1e-3
                 and terrain["y_start"] > 1e-3
                 and points["ankle_swing"][0] > terrain["corner1_x"] + st.edge_margin_m):
             # stepping down from a higher tread, the heel past the stance tread's rear edge: the
@@ -144,7 +152,7 @@ class Nmpc:
         if terrain["dest_z"] < -1e-3 or reading.ahead_z < reading.stance_z - 1e-3 or from_above:
             # a lower tread ahead or aimed at, or the swing foot leaving a higher tread: slower
             # (docs/nmpc.md, descending)
-            terrain["v_ref"] *= st.descending_velocity_factor
+            terrain["v_ref"] *= DESCENDING_SPEED_FACTOR
         from_below = (phase == SINGLE_SUPPORT and swing_start_z is not None
                       and swing_start_z < reading.stance_z - 1e-3)
         front_higher = phase == DOUBLE_SUPPORT and front_z is not None and front_z > 1e-3
@@ -154,7 +162,7 @@ class Nmpc:
             high[0] = max(high[0], np.deg2rad(st.stepping_theta1_max_deg))
         if from_below or front_higher:  # stepping up: the stance shank may lean as it landed
             # a funnel: the limit starts where the shank is (plus a margin), capped
-            funnel = min(float(theta[0]) + np.deg2rad(st.ascending_theta1_margin_deg),
+            funnel = min(float(theta[0]) + np.deg2rad(THETA1_FUNNEL_MARGIN_DEG),
                          np.deg2rad(st.stepping_theta1_max_deg))
             high[0] = max(high[0], funnel)
         return LAYOUT.pack(theta, theta_dot, p, terrain, limits=(low, high), network=self.network)
@@ -162,13 +170,14 @@ class Nmpc:
     def _destination(self, theta, theta_dot, reading, points) -> str:
         """The tread the swing foot aims at: the one whose landing window holds the foothold target
         (capture point + offset, from the measured state) at the start of the swing, then kept
-        (a destination that changes mid-swing moves y0 and H_m of (12)-(13) under the foot);
-        it only moves on to the next tread once the heel is past the stance tread's window."""
+        (a destination that changes mid-swing moves y0 and H_m of (12)-(13) under the foot), except
+        while a higher tread is ahead and the heel is behind the stance ankle (the capture point
+        grows as the COM speeds up after lift-off); it only moves on to the next tread once the heel
+        is past the stance tread's window."""
         mem = self.memory
         kept = (mem.get("destination") is not None
                 and mem.get("destination_stance") == reading.stance_x)
-        if kept and self.settings.ascending_destination_rechoice \
-                and reading.ahead_z > reading.stance_z + 1e-3 and points["ankle_swing"][0] <= 0.0:
+        if kept and reading.ahead_z > reading.stance_z + 1e-3 and points["ankle_swing"][0] <= 0.0:
             kept = False  # a higher tread ahead: chosen afresh while the heel is behind the ankle
         if kept:
             low, high = self.terrain.landing_windows(reading)["here"]
@@ -178,7 +187,7 @@ class Nmpc:
         com = points["com"]
         com_vx = float(self.model.com_velocity(theta, theta_dot)[0])
         omega = np.sqrt(self.robot.gravity_mps2 / max(float(com[1]), 0.3))
-        target = float(com[0]) + com_vx / omega + self.settings.foothold_offset_m
+        target = float(com[0]) + com_vx / omega + FOOTHOLD_OFFSET_M
         mem["destination"] = self.terrain.choose_destination(reading, target)
         mem["destination_stance"] = reading.stance_x
         return mem["destination"]

@@ -16,7 +16,7 @@ Formulation (docs/nmpc.md gives the reasons):
   optimum, smooth), plus the optional progress term ``w_v sum_k (v_COM,x - v_ref)^2`` (paper: off).
 * Constraints (7)-(15), the CoP inside each actuated foot, the normal forces and friction, and the
   double-support closure ``J a + Jdot v = 0``. (12)-(15) are written without IF: smooth max, smooth
-  clips and logistic switches of width `smoothing_m`.
+  clips and logistic switches of width `settings.SMOOTHING_M`.
 
 All positions are relative to the stance ankle (x forward, z up); the terrain reading and the
 swing-phase data enter as named NLP parameters (`ParameterLayout`).
@@ -32,7 +32,7 @@ import numpy as np
 from biped_cosim.components.controller.ocp_build import OcpConstruction
 from biped_cosim.components.controller.ocp_layout import (LAYOUT, TERRAIN_NAMES, ConstraintBlock,
                                                          ParameterLayout)
-from biped_cosim.components.controller.settings import NmpcSettings
+from biped_cosim.components.controller.settings import SMOOTHING_M, NmpcSettings
 from biped_cosim.components.controller.swing_geometry import SwingGeometry, smooth_max, smooth_min
 from biped_cosim.core.biped_model import SymbolicBiped
 from biped_cosim.core.robot import PARAMETER_LAYOUT, RobotParameters
@@ -67,7 +67,7 @@ class PhaseOcp:
 
         Target: the instantaneous capture point of the predicted COM plus `xi_offset`, clipped
         smoothly to the destination tread (whole foot on it)."""
-        eps = self.settings.smoothing_m
+        eps = SMOOTHING_M
         points = self.model.points(q, p)
         com = points[:, 5]
         com_v = self.model.com_jacobian(q, p) @ v
@@ -75,10 +75,9 @@ class PhaseOcp:
         target = com[0] + com_v[0] / omega + terrain["xi_offset"]
         low = terrain["dest_lo"] + 2 * self.settings.edge_margin_m
         high = terrain["dest_hi"] - self.foot_length - 2 * self.settings.edge_margin_m
-        if self.settings.narrow_tread_centering:
-            # a tread shorter than the foot plus both margins: the foot's centre on the tread's
-            mid = 0.5 * (terrain["dest_lo"] + terrain["dest_hi"] - self.foot_length)
-            low, high = ca.fmin(low, mid), ca.fmax(high, mid)
+        # a tread shorter than the foot plus both margins: the target is the tread's centre
+        mid = 0.5 * (terrain["dest_lo"] + terrain["dest_hi"] - self.foot_length)
+        low, high = ca.fmin(low, mid), ca.fmax(high, mid)
         target = smooth_min(smooth_max(target, low, eps), ca.fmax(high, low), eps)
         heel = points[:, 4]
         return heel[0] - target, heel[1] - terrain["dest_z"]

@@ -13,6 +13,9 @@ import casadi as ca
 import numpy as np
 
 from biped_cosim.components.controller.ocp_layout import TERRAIN_NAMES, ConstraintBlock
+from biped_cosim.components.controller.settings import (
+    FRONT_FRICTION_COEFFICIENT, FRONT_MIN_FORCE_FRACTION, SMOOTHING_M, STANCE_MIN_FORCE_FRACTION,
+    SWITCH_WIDTH_M, TOUCHDOWN_FRICTION_COEFFICIENT)
 from biped_cosim.components.controller.swing_geometry import logistic, smooth_max
 from biped_cosim.components.controller.touchdown import TOUCHDOWN_LAYOUT
 from biped_cosim.core import rbf
@@ -20,6 +23,11 @@ from biped_cosim.core.robot import PARAMETER_LAYOUT
 
 #: the L1 penalty of the safety slacks sigma; the shaping slacks rho cost a tenth of it
 SOFT_WEIGHT = 1e5
+#: s: a touchdown may not send the torso out of its bound within this time (its angle plus this
+#: times its post-impact velocity, in the touchdown rows)
+TORSO_LOOKAHEAD_S = 0.05
+#: Levenberg-Marquardt term added to the Gauss-Newton Hessian
+HESSIAN_REGULARIZATION = 1e-6
 
 
 class OcpConstruction:
@@ -143,12 +151,12 @@ class OcpConstruction:
         mu = st.friction_coefficient
         self.stage("friction", ca.vertcat(mu * fz - fx, mu * fz + fx) / weight, 0.0, np.inf, k)
         if not self.double:
-            self.stage("normal_force", fz / weight, st.min_normal_force_fraction, np.inf, k)
+            self.stage("normal_force", fz / weight, STANCE_MIN_FORCE_FRACTION, np.inf, k)
             cop = -u[0] / fz
             return u, cop - 0.5 * w_foot, cop
         self.stage("normal_force", fz / weight, 0.0, np.inf, k)
-        self.stage("front_normal_force", lam[1, k] / weight, st.front_min_force_fraction, np.inf, k)
-        mu_f = st.front_friction_coefficient
+        self.stage("front_normal_force", lam[1, k] / weight, FRONT_MIN_FORCE_FRACTION, np.inf, k)
+        mu_f = FRONT_FRICTION_COEFFICIENT
         self.stage("front_friction", ca.vertcat(mu_f * lam[1, k] - lam[0, k],
                                                 mu_f * lam[1, k] + lam[0, k]) / weight,
                    0.0, np.inf, k)
@@ -178,7 +186,7 @@ class OcpConstruction:
                                               mu * end_force[1] + end_force[0]) / weight,
                    0.0, np.inf, k, False)
         if not self.double:
-            self.stage("normal_force_end", end_force[1] / weight, st.min_normal_force_fraction,
+            self.stage("normal_force_end", end_force[1] / weight, STANCE_MIN_FORCE_FRACTION,
                        np.inf, k, False)
 
     def interval_end_dynamics(self, u0):
@@ -193,8 +201,8 @@ class OcpConstruction:
             self.add("end_closure", self.model.swing_ankle_jacobian(q[1], p) @ acc_end
                      + self.model.swing_ankle_jdot_v(q[1], v[1], p), 0.0, 0.0, 0)
             self.add("front_normal_force_end", lam_end[1] / weight + self.sigma[0],
-                     st.front_min_force_fraction, np.inf, 0, soft=True)
-            mu_f = st.front_friction_coefficient
+                     FRONT_MIN_FORCE_FRACTION, np.inf, 0, soft=True)
+            mu_f = FRONT_FRICTION_COEFFICIENT
             self.add("front_friction_end", ca.vertcat(mu_f * lam_end[1] - lam_end[0],
                                                       mu_f * lam_end[1] + lam_end[0]) / weight
                      + self.sigma[0], 0.0, np.inf, 0, soft=True)
@@ -248,11 +256,11 @@ class OcpConstruction:
         heel = self.model.points(qn, self.p)[:, 4]
         height = heel[1] - par["dest_z"]
         ramp = 0.5 * (1.0 + ca.tanh((height - 0.015) / 0.005))  # 0 below ~1 cm, 1 above ~2 cm
-        active = par["td_enable"] * logistic(heel[0], st.switch_width_m) * (1.0 - ramp)
+        active = par["td_enable"] * logistic(heel[0], SWITCH_WIDTH_M) * (1.0 - ramp)
         # relaxed by up to 3 weight units when inactive, quadratically (tight once active); node 0
         # (linear in u_0) has its own slack with a 10x heavier penalty, node 1 uses sigma_1
         off = 3.0 * (1.0 - active) ** 2 + sig
-        mu = st.touchdown_friction_coefficient
+        mu = TOUCHDOWN_FRICTION_COEFFICIENT
         rows = [lam_z / weight - st.touchdown_force_margin,
                 (mu * lam_z - lam_x) / weight, (mu * lam_z + lam_x) / weight]
         margin = st.cop_margin_m
@@ -267,7 +275,7 @@ class OcpConstruction:
                      (mu * impulse[1] + impulse[0]) / momentum]
             low = np.deg2rad(st.theta_min_deg[2] + st.torso_margin_deg)
             high = np.deg2rad(st.theta_max_deg[2] - st.torso_margin_deg)
-            torso_ahead = qn[2] + st.torso_lookahead_s * ca.dot(
+            torso_ahead = qn[2] + TORSO_LOOKAHEAD_S * ca.dot(
                 maps[TOUCHDOWN_LAYOUT["torso_velocity_1"]], vn)
             rows += [torso_ahead - low, high - torso_ahead]
         self.add("td_compatibility", ca.vertcat(*rows) + off, 0.0, np.inf, node, soft=True)
@@ -317,15 +325,15 @@ class OcpConstruction:
         """The least-squares terms that make the robot walk (each weight a parameter, 0 = the
         paper): COM velocity reference, the foothold at the horizon's end, and the touchdown slack
         once the heel is past its target."""
-        st, par = self.st, self.par
+        par = self.par
         self.progress.append(ca.sqrt(par["w_v"]) * (com_vx - par["v_ref"]))
         if self.double:
             return
         ahead, height = self.ocp.foothold_error(self.q[k], self.v[k], self.p, terrain)
         if k == self.N:  # the heel should be at (or ahead of) its target at the horizon's end
-            self.progress.append(ca.sqrt(par["w_f"]) * smooth_max(-ahead, 0.0, st.smoothing_m))
+            self.progress.append(ca.sqrt(par["w_f"]) * smooth_max(-ahead, 0.0, SMOOTHING_M))
         # touchdown: t_k >= the heel's height above the destination once past the target
-        past_target = logistic(ahead, st.switch_width_m)
+        past_target = logistic(ahead, SWITCH_WIDTH_M)
         self.add("touchdown_slack", self.slack_td[k - 1] - past_target * height, 0.0, np.inf, k)
 
     # -- objective, bounds, Hessian --------------------------------------------------------------
@@ -356,7 +364,7 @@ class OcpConstruction:
         s_lo, s_hi = self.index["s"]
         curvature = self.st.Q * ca.exp(self.slack_zmp) / (np.exp(0.5 * self.w_foot) - 1.0)
         hess[s_lo:s_hi, s_lo:s_hi] += ca.diag(curvature)
-        hess += self.st.regularization * ca.SX.eye(self.nw)
+        hess += HESSIAN_REGULARIZATION * ca.SX.eye(self.nw)
         return ca.densify(hess)
 
     # -- the whole problem ------------------------------------------------------------------------

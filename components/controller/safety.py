@@ -21,7 +21,9 @@ import casadi as ca
 import numpy as np
 
 from biped_cosim.core.biped_model import BipedModel
-from biped_cosim.components.controller.settings import NmpcSettings
+from biped_cosim.components.controller.settings import (
+    FRONT_FRICTION_COEFFICIENT, FRONT_MIN_FORCE_FRACTION, STANCE_MIN_FORCE_FRACTION,
+    TOUCHDOWN_FRICTION_COEFFICIENT, NmpcSettings)
 from biped_cosim.components.controller.solver import quiet_native_stdout
 from biped_cosim.components.controller.touchdown import TOUCHDOWN_LAYOUT
 
@@ -87,12 +89,12 @@ class TorqueProjection:
         ge(mu * fz_u + fx_u, mu * fz_0 + fx_0, 0.0)
         if phase == 1:
             ge(fz_u, fz_0, 0.0)
-            ge(lam_u[1], lam_0[1], st.front_min_force_fraction * W)
-            mu_f = st.front_friction_coefficient
+            ge(lam_u[1], lam_0[1], FRONT_MIN_FORCE_FRACTION * W)
+            mu_f = FRONT_FRICTION_COEFFICIENT
             ge(mu_f * lam_u[1] - lam_u[0], mu_f * lam_0[1] - lam_0[0], 0.0)
             ge(mu_f * lam_u[1] + lam_u[0], mu_f * lam_0[1] + lam_0[0], 0.0)
         else:
-            ge(fz_u, fz_0, st.min_normal_force_fraction * W)
+            ge(fz_u, fz_0, STANCE_MIN_FORCE_FRACTION * W)
             if lift_flag:  # the resting swing foot may only be accelerated upwards
                 az_u = (J @ acc_u)[1]
                 az_0 = (J @ acc_0 + jdot_v.ravel())[1]
@@ -100,7 +102,7 @@ class TorqueProjection:
             if touchdown_map is not None:
                 M = touchdown_map[TOUCHDOWN_LAYOUT["forces_matrix_0"]].reshape(4, 5)
                 c = touchdown_map[TOUCHDOWN_LAYOUT["forces_offset_0"]]
-                mu_t = st.touchdown_friction_coefficient
+                mu_t = TOUCHDOWN_FRICTION_COEFFICIENT
                 lx_u, lz_u, rx_u, rz_u = M
                 lx_0, lz_0, rx_0, rz_0 = c
                 ge(lz_u, lz_0, st.touchdown_force_margin * W)

@@ -86,6 +86,8 @@ FAST_QPOASES = dict(LIBRARY_QPOASES, enableEqualities=True, initialStatusBounds=
                     numRefinementSteps=0, enableNZCTests=False, enableFlippingBounds=False,
                     enableDriftCorrection=0, enableCholeskyRefactorisation=0)
 QPOASES_OPTIONS = {"library": LIBRARY_QPOASES, "mpc": FAST_QPOASES}
+#: sqp: stopping tolerance on the dual infeasibility (sqpmethod's tol_du)
+SQP_TOL_DU = 1e-2
 
 
 @dataclass
@@ -191,7 +193,7 @@ class SqpMethod(_Base):
             "qpsol_options": dict(QPOASES_OPTIONS[self.settings.qp_options]),
             "hess_lag": hess, "jac_fg": jac_fg, "max_iter": max_iter, "print_time": False,
             "print_header": False, "print_iteration": False, "print_status": False,
-            "error_on_fail": False, "tol_pr": 1e-6, "tol_du": self.settings.sqp_tol_du,
+            "error_on_fail": False, "tol_pr": 1e-6, "tol_du": SQP_TOL_DU,
             "min_step_size": 1e-10}
         self.solver = self._new_solver()
 
@@ -274,9 +276,9 @@ def make_solver(ocp: PhaseOcp):
     """The solver named by the OCP's settings."""
     settings = ocp.settings
     if settings.solver == "sqp-rti":
-        return RealTimeIteration(ocp, settings.rti_iterations, settings.rti_step_tolerance)
+        return RealTimeIteration(ocp, iterations=1, step_tolerance=0.0)
     if settings.solver == "sqp":
         return SqpMethod(ocp, settings.sqp_max_iter)
     if settings.solver == "ipopt":
-        return Ipopt(ocp, settings.ipopt_hessian)
+        return Ipopt(ocp)
     raise ValueError(f"unknown solver {settings.solver!r}")

@@ -9,7 +9,12 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from biped_cosim.components.controller.settings import NmpcSettings
+from biped_cosim.components.controller.settings import SMOOTHING_M, SWITCH_WIDTH_M, NmpcSettings
+
+# the landing funnel (landing_funnel) and the landing clearance (landing_clearance)
+LANDING_FREE_SPEED_MPS = 3.0  # bound on the heel's horizontal speed at the funnel's top
+LANDING_VELOCITY_RATIO = 0.3  # at touchdown |heel xdot| <= this times its descent speed
+LANDING_HEIGHT_M = 0.01  # the foot comes this close to its destination only over its window
 
 
 def smooth_max(a, b, eps):
@@ -44,7 +49,7 @@ class SwingGeometry:
         r = (y_e - y0)/(H_m - y0) is clipped smoothly to [0, 1] (the horizontal envelope stays
         fully open above H_m instead of closing again); below y0 all are 0.
         """
-        switch = logistic(x_e - terrain.get("x_switch", 0.0), self.settings.switch_width_m)
+        switch = logistic(x_e - terrain.get("x_switch", 0.0), SWITCH_WIDTH_M)
         y0 = terrain["y_start"] + (terrain["dest_z"] - terrain["y_start"]) * switch
         ratio = (y_e - y0) / ca.fmax(terrain["h_apex"] - y0, 1e-3)
         low = smooth_max(ratio, 0.0, 0.05)
@@ -90,33 +95,33 @@ class SwingGeometry:
         lift = ydot + st.delta * ca.sin(np.pi * x_e) * s_lift + relax * switch
         # the landing bound applies once the heel is over the destination tread (before, e.g. over
         # the stance tread when descending, the foot must first clear that tread's nose)
-        over_destination = logistic(x_e - terrain["dest_lo"], st.switch_width_m)
+        over_destination = logistic(x_e - terrain["dest_lo"], SWITCH_WIDTH_M)
         landing = bound * over_destination - ydot + relax * (1.0 - switch)
         return ca.vertcat(horizontal_low, horizontal_high, lift, landing, cap)
 
     def landing_funnel(self, swing_ankle, swing_velocity, terrain):
         """Two rows >= 0 that make the foot come down steeply onto its destination tread: over it
         (heel past dest_lo) and within `landing_funnel_height_m` of its surface, the heel's
-        horizontal speed is bounded by `landing_free_speed_mps` times its height fraction plus
-        `landing_velocity_ratio` times its descent speed, so at touchdown |xdot| <= ratio (-zdot).
+        horizontal speed is bounded by `LANDING_FREE_SPEED_MPS` times its height fraction plus
+        `LANDING_VELOCITY_RATIO` times its descent speed, so at touchdown |xdot| <= ratio (-zdot).
         A foot landing while sliding forward gives an impact impulse outside the friction cone
         (the pinned map (4) stops the foot in one instant; docs/nmpc.md 4e)."""
         st = self.settings
-        eps = st.smoothing_m
+        eps = SMOOTHING_M
         x_e, y_e = swing_ankle[0], swing_ankle[1]
         xdot, ydot = swing_velocity[0], swing_velocity[1]
         fraction = smooth_min(smooth_max((y_e - terrain["dest_z"]) / st.landing_funnel_height_m,
                                          0.0, 0.05), 1.0, 0.05)
-        over = logistic(x_e - terrain["dest_lo"], st.switch_width_m)
-        bound = (st.landing_free_speed_mps * (1.0 - over * (1.0 - fraction))
-                 + st.landing_velocity_ratio * smooth_max(-ydot, 0.0, eps))
+        over = logistic(x_e - terrain["dest_lo"], SWITCH_WIDTH_M)
+        bound = (LANDING_FREE_SPEED_MPS * (1.0 - over * (1.0 - fraction))
+                 + LANDING_VELOCITY_RATIO * smooth_max(-ydot, 0.0, eps))
         return ca.vertcat(bound - xdot, bound + xdot)
 
     def point_clearance(self, point, z_tread, x_low, x_high, height=0.0):
         """>= 0 when `point` is `height` above the tread [x_low, x_high] x {z_tread} or beside it
         (by the edge margin): smax(z - z_t - height, x_low - m - x, x - x_high - m)."""
         st = self.settings
-        eps = st.smoothing_m
+        eps = SMOOTHING_M
         value = point[1] - z_tread - height
         if x_low is not None:
             value = smooth_max(value, x_low - st.edge_margin_m - point[0], eps)
@@ -133,11 +138,11 @@ class SwingGeometry:
         st = self.settings
         rise = ca.fmax(knee[1] - ankle[1], 0.05)
         x_at = ankle[0] + (knee[0] - ankle[0]) * (corner_z - ankle[1]) / rise
-        return smooth_max(corner_x - st.edge_margin_m - x_at, ankle[1] - corner_z, st.smoothing_m)
+        return smooth_max(corner_x - st.edge_margin_m - x_at, ankle[1] - corner_z, SMOOTHING_M)
 
     def landing_clearance(self, heel, toe, z_tread, x_low, x_high, sweep=0.0):
         """Rows >= 0 that keep the landing on the destination tread: within `edge_margin_m` of its
-        near edge (riser or nose, at x_low) the heel and the toe must be `landing_height_m` above
+        near edge (riser or nose, at x_low) the heel and the toe must be `LANDING_HEIGHT_M` above
         its surface (so the foot neither lands on the edge nor short of it), and the toe may come
         that low only behind its far end (x_high) by the margin. Away from these zones the
         destination tread does not constrain the foot (the predicted foot may pass below its
@@ -147,7 +152,7 @@ class SwingGeometry:
         interval, so that two nodes on either side of the zone cannot hide a path through the
         edge (the rows hold at the nodes only)."""
         st = self.settings
-        eps, m, h = st.smoothing_m, st.edge_margin_m, st.landing_height_m
+        eps, m, h = SMOOTHING_M, st.edge_margin_m, LANDING_HEIGHT_M
         rows = []
         for point in (heel, toe):
             outside_edge = smooth_max(x_low - m - point[0], point[0] - x_low - m - sweep, eps)
@@ -172,11 +177,11 @@ class SwingGeometry:
             # start on that tread)
             for point in (heel, toe):
                 height = 0.0 if i == 1 else self.settings.obstacle_clearance_m * logistic(
-                    point[0], self.settings.switch_width_m)
+                    point[0], SWITCH_WIDTH_M)
                 rows.append(self.point_clearance(point, z, lo, hi, height))
         sweep = 0.0
         if self.settings.swept_edge_zone and swing_velocity is not None:
-            sweep = smooth_max(swing_velocity[0], 0.0, self.settings.smoothing_m) * self.settings.dt
+            sweep = smooth_max(swing_velocity[0], 0.0, SMOOTHING_M) * self.settings.dt
         rows += self.landing_clearance(heel, toe, terrain["dest_z"], terrain["dest_lo"],
                                        terrain["dest_hi"], sweep)
         for cx, cz in (("corner1_x", "corner1_z"), ("corner2_x", "corner2_z")):

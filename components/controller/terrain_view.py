@@ -18,6 +18,10 @@ from biped_cosim.components.controller.settings import NmpcSettings
 
 FAR = 10.0  # m: "no edge within reach"
 NO_CORNER_Z = -10.0  # m: a corner below everything never constrains
+LANDING_ROOM_M = 0.30  # m: the stance tread is the destination if the heel can land this far ahead
+HIP_FLOOR_M = 0.70  # m: single support, the hip above the stance ankle (plant's fall height 0.6)
+DESCENDING_SWING_SPEED_MPS = 0.15  # m/s: stepping down, (12) scales with max(v_COM, this)
+DESCENDING_SWING_ROOM_M = 0.1  # m: stepping down, (12)'s push fades over this before the window end
 
 
 @dataclass
@@ -91,7 +95,7 @@ class TerrainView:
         x_ahead = float(np.clip(reading.ahead_x - x0, -FAR, FAR))
         x_ahead_end = float(np.clip(reading.ahead_x + reading.ahead_depth - x0, -FAR, FAR))
         ahead = (x_ahead + 2 * m, x_ahead_end - w - 2 * m)
-        if st.narrow_tread_centering and ahead[1] < ahead[0] and x_ahead_end - x_ahead >= w + m:
+        if ahead[1] < ahead[0] and x_ahead_end - x_ahead >= w + m:
             # shorter than the foot plus both margins: its centre (what the OCP's target does)
             mid = 0.5 * (x_ahead + x_ahead_end - w)
             ahead = (mid, mid)
@@ -116,7 +120,7 @@ class TerrainView:
         `swing_start_z` is the (world) height of the tread the swing foot left, `hip_height` the
         present hip height above the stance ankle, `front_ankle_z` (double support) the front
         ankle's height above the stance ankle, `destination` the tread the swing foot aims at
-        ("here" or "ahead"; None: by `landing_room_m`).
+        ("here" or "ahead"; None: by `LANDING_ROOM_M`).
         """
         st = self.settings
         x0, z0 = reading.stance_x, reading.stance_z
@@ -133,7 +137,7 @@ class TerrainView:
         x_ahead_end = rel_x(reading.ahead_x + reading.ahead_depth)
         # destination of the swing foot: the stance tread if it has room for a step, else the next
         if destination is None:
-            destination = "here" if here_end - self.foot_length >= st.landing_room_m else "ahead"
+            destination = "here" if here_end - self.foot_length >= LANDING_ROOM_M else "ahead"
         same_tread = destination == "here"
         if same_tread:
             dest = (0.0, 0.0, here_end)
@@ -156,13 +160,14 @@ class TerrainView:
             low = st.hip_height_min_m + min(0.0, dest[0])
             high = st.hip_height_max_m + max(0.0, dest[0])
         else:  # single support: only a safety floor above the plant's fall height
-            low, high = st.single_support_hip_floor_m, 10.0
+            low, high = HIP_FLOOR_M, 10.0
         # widened towards a lower tread the band must not reach the plant's fall height (0.6 m):
         # it stays above the single-support safety floor
-        low = max(low, st.single_support_hip_floor_m)
+        low = max(low, HIP_FLOOR_M)
         # a funnel: if the hip is outside the band now, the band starts where it is
         low = min(low, hip_height - 0.005)
         high = max(high, hip_height + 0.005)
+        descending = dest[0] < -1e-3 and st.descending_swing_rules
         values = {
             "dest_z": dest[0], "dest_lo": dest[1], "dest_hi": dest[2],
             "y_start": y_start, "h_apex": max(y_start, dest[0], 0.0) + st.swing_apex_m,
@@ -172,9 +177,9 @@ class TerrainView:
             # descending: the halves of (12)-(13) switch once the heel is past the nose, (12) scales
             # with max(v_COM, a floor) and its push fades before the window's end (docs/nmpc.md 4b)
             "x_switch": (dest[1] + st.edge_margin_m
-                         if dest[0] < -1e-3 and st.descending_switch_at_nose else 0.0),
-            "swing_v_floor": st.descending_swing_speed_mps if dest[0] < -1e-3 else 0.0,
-            "swing_room": st.descending_swing_room_m if dest[0] < -1e-3 else 0.0,
+                         if descending else 0.0),
+            "swing_v_floor": DESCENDING_SWING_SPEED_MPS if descending else 0.0,
+            "swing_room": DESCENDING_SWING_ROOM_M if descending else 0.0,
         }
         for i, (z, lo, hi) in enumerate(obstacles, start=1):
             values.update({f"obs{i}_z": z, f"obs{i}_lo": lo, f"obs{i}_hi": hi})
