@@ -28,7 +28,7 @@ import numpy as np
 from biped_cosim.components.controller import codegen
 from biped_cosim.components.controller.ocp import PhaseOcp
 from biped_cosim.components.controller.settings import NmpcSettings
-from biped_cosim.components.controller.solver import Ipopt, RealTimeIteration, SqpMethod
+from biped_cosim.components.controller.solver import Ipopt, RealTimeIteration, make_solver
 from biped_cosim.cosim import Master, load_system
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -69,15 +69,13 @@ def measure_variant(name: str, settings: NmpcSettings, problems, u_ref,
     compile_start = time.perf_counter()
     codegen.COMPILE_SECONDS.clear()
     solvers = {}
+    solver_classes = {"sqp-rti": RealTimeIteration, "ipopt": Ipopt}
     for phase in (0, 1):
         ocp = PhaseOcp(settings, phase)
-        if settings.solver == "sqp-rti":
-            solvers[phase] = (ocp, RealTimeIteration(ocp, **{"iterations": 1, "step_tolerance": 0.0,
-                                                              **options}))
-        elif settings.solver == "sqp":
-            solvers[phase] = (ocp, SqpMethod(ocp, settings.sqp_max_iter))
-        else:
-            solvers[phase] = (ocp, Ipopt(ocp, **options))
+        # without options: the controller's own solver (solver.make_solver)
+        solver = (solver_classes[settings.solver](ocp, **options) if options
+                  else make_solver(ocp))
+        solvers[phase] = (ocp, solver)
     build_s = time.perf_counter() - compile_start
     compile_s = sum(codegen.COMPILE_SECONDS.values())
     times, failures, errors = [], 0, []
