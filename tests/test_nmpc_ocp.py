@@ -16,7 +16,8 @@ from biped_cosim.components.controller.settings import NmpcSettings
 from biped_cosim.components.controller.solver import Ipopt, RealTimeIteration, SqpMethod
 from biped_cosim.components.controller.terrain_view import (
     DESCENDING_SWING_ROOM_M, DESCENDING_SWING_SPEED_MPS, HIP_FLOOR_M, StairReading, TerrainView)
-from biped_cosim.components.controller.nmpc import (DESCENDING_SPEED_FACTOR, FOOTHOLD_OFFSET_M,
+from biped_cosim.components.controller.nmpc import (COM_VELOCITY_REFERENCE_MPS,
+                                                    DESCENDING_SPEED_FACTOR, FOOTHOLD_OFFSET_M,
                                                     THETA1_FUNNEL_MARGIN_DEG)
 
 SETTINGS = NmpcSettings()
@@ -200,12 +201,12 @@ def test_descending_velocity_reference():
     for reading, factor in ((level, 1.0), (down, DESCENDING_SPEED_FACTOR)):
         nmpc.reset()
         P = nmpc.parameters(MID_STANCE, MID_STANCE_RATE, SINGLE_SUPPORT, reading)
-        assert P[v_ref][0] == pytest.approx(factor * nmpc.settings.com_velocity_reference_mps)
+        assert P[v_ref][0] == pytest.approx(factor * COM_VELOCITY_REFERENCE_MPS)
     # the swing foot leaving a higher tread (the step off the last tread) is a descending step too
     nmpc.reset()
     P = nmpc.parameters(MID_STANCE, MID_STANCE_RATE, SINGLE_SUPPORT, level, swing_start_z=0.1)
     assert P[v_ref][0] == pytest.approx(DESCENDING_SPEED_FACTOR
-                                        * nmpc.settings.com_velocity_reference_mps)
+                                        * COM_VELOCITY_REFERENCE_MPS)
     assert DESCENDING_SPEED_FACTOR < 1.0
 
 

@@ -42,6 +42,12 @@ DESCENDING_SPEED_FACTOR = 0.7
 #: deg: stepping up, theta1's upper limit is the measured theta1 plus this (a funnel), between
 #: Table 2's limit and stepping_theta1_max_deg
 THETA1_FUNNEL_MARGIN_DEG = 1.0
+#: m/s: v_ref of the progress term (com_velocity_weight; Herdt et al. 2010), times
+#: DESCENDING_SPEED_FACTOR while descending
+COM_VELOCITY_REFERENCE_MPS = 0.35
+#: ms: a solve slower than this counts as late: the shifted previous plan is applied and counted
+#: as a failure (a wall-clock fallback; no campaign solve comes near it)
+MAX_SOLVE_MS = 1000.0
 
 
 @dataclass
@@ -128,7 +134,7 @@ class Nmpc:
             destination = self._destination(theta, theta_dot, reading, points)
         terrain = self.terrain.parameters(reading, swing_start_z, points["hip"][1], front_z,
                                           destination)
-        terrain.update(v_ref=st.com_velocity_reference_mps, w_v=st.com_velocity_weight,
+        terrain.update(v_ref=COM_VELOCITY_REFERENCE_MPS, w_v=st.com_velocity_weight,
                        w_f=st.foothold_weight, xi_offset=FOOTHOLD_OFFSET_M,
                        w_td=st.foothold_weight, lift_flag=0.0, td_enable=1.0)
         if phase == SINGLE_SUPPORT:
@@ -325,7 +331,7 @@ class Nmpc:
             again.time_ms += result.time_ms
             result = again if again.usable else result
         status = result.status
-        if result.usable and result.time_ms > st.max_solve_ms:
+        if result.usable and result.time_ms > MAX_SOLVE_MS:
             status = STATUS_LATE
         plan = None
         if result.usable and status != STATUS_LATE:

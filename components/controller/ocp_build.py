@@ -15,7 +15,7 @@ import numpy as np
 from biped_cosim.components.controller.ocp_layout import TERRAIN_NAMES, ConstraintBlock
 from biped_cosim.components.controller.settings import (
     FRONT_FRICTION_COEFFICIENT, FRONT_MIN_FORCE_FRACTION, SMOOTHING_M, STANCE_MIN_FORCE_FRACTION,
-    SWITCH_WIDTH_M, TOUCHDOWN_FRICTION_COEFFICIENT)
+    SWITCH_WIDTH_M, TOUCHDOWN_FORCE_FRACTION, TOUCHDOWN_FRICTION_COEFFICIENT)
 from biped_cosim.components.controller.swing_geometry import logistic, smooth_max
 from biped_cosim.components.controller.touchdown import TOUCHDOWN_LAYOUT
 from biped_cosim.core import rbf
@@ -261,7 +261,7 @@ class OcpConstruction:
         # (linear in u_0) has its own slack with a 10x heavier penalty, node 1 uses sigma_1
         off = 3.0 * (1.0 - active) ** 2 + sig
         mu = TOUCHDOWN_FRICTION_COEFFICIENT
-        rows = [lam_z / weight - st.touchdown_force_margin,
+        rows = [lam_z / weight - TOUCHDOWN_FORCE_FRACTION,
                 (mu * lam_z - lam_x) / weight, (mu * lam_z + lam_x) / weight]
         margin = st.cop_margin_m
         rows += [-(u0[0] + margin * rear_z) / weight,

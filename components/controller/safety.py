@@ -23,7 +23,7 @@ import numpy as np
 from biped_cosim.core.biped_model import BipedModel
 from biped_cosim.components.controller.settings import (
     FRONT_FRICTION_COEFFICIENT, FRONT_MIN_FORCE_FRACTION, STANCE_MIN_FORCE_FRACTION,
-    TOUCHDOWN_FRICTION_COEFFICIENT, NmpcSettings)
+    TOUCHDOWN_FORCE_FRACTION, TOUCHDOWN_FRICTION_COEFFICIENT, NmpcSettings)
 from biped_cosim.components.controller.solver import quiet_native_stdout
 from biped_cosim.components.controller.touchdown import TOUCHDOWN_LAYOUT
 
@@ -105,7 +105,7 @@ class TorqueProjection:
                 mu_t = TOUCHDOWN_FRICTION_COEFFICIENT
                 lx_u, lz_u, rx_u, rz_u = M
                 lx_0, lz_0, rx_0, rz_0 = c
-                ge(lz_u, lz_0, st.touchdown_force_margin * W)
+                ge(lz_u, lz_0, TOUCHDOWN_FORCE_FRACTION * W)
                 ge(mu_t * lz_u - lx_u, mu_t * lz_0 - lx_0, 0.0)
                 ge(mu_t * lz_u + lx_u, mu_t * lz_0 + lx_0, 0.0)
                 ge(-(e1 + m * rz_u), -m * rz_0, 0.0)

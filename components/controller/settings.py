@@ -32,11 +32,12 @@ STANCE_MIN_FORCE_FRACTION = 0.4  # single support: stance normal force / weight 
 FRONT_MIN_FORCE_FRACTION = 0.10  # double support: front normal force / weight (no lift-off)
 FRONT_FRICTION_COEFFICIENT = 0.5  # double support, front foot: its load is small after touchdown
 TOUCHDOWN_FRICTION_COEFFICIENT = 0.7  # touchdown-compatibility rows (the plant's is 0.8)
+TOUCHDOWN_FORCE_FRACTION = 0.05  # touchdown-compatibility rows: front normal force / weight
 
 
 @dataclass(frozen=True)
 class NmpcSettings:
-    """Every tunable of the NMPC (38). Units are in the field names' metadata and descriptions.
+    """Every tunable of the NMPC (35). Units are in the field names' metadata and descriptions.
 
     Four kinds: the paper's values; values the paper's rows need and the paper does not give;
     mechanisms that close a gap the paper leaves (one setting each, its "off" value the paper's;
@@ -105,11 +106,6 @@ class NmpcSettings:
         1.0, "deg", "the torso bound (10) is tightened by this much in the prediction and in the "
         "touchdown rows: the plant's torso moves between the 30 ms nodes and at impacts, so a "
         "plan at the bound overshoots it (docs/campaign.md; paper: 0)", 0.0, 3.0)
-    touchdown_force_margin: float = parameter_field(
-        0.05, "1", "touchdown-compatibility rows: when a touchdown may happen within the step, "
-        "the double support that follows under the held torque keeps its front normal force "
-        "above this fraction of the weight, its front force in a friction cone and its rear CoP "
-        "inside, and the torso within its bound (docs/nmpc.md)", 0.0, 1.0)
     landing_funnel_height_m: float = parameter_field(
         0.03, "m", "the landing funnel (swing_geometry.landing_funnel): within this height above "
         "its destination tread the swing heel's horizontal speed shrinks with its height, so the "
@@ -125,12 +121,9 @@ class NmpcSettings:
         "lower tread's end, the stance tread's rear corner and the higher tread left stop "
         "constraining the foot once it is past them; false: (12)-(13) as read for every step")
     com_velocity_weight: float = parameter_field(
-        1.0e4, "s^2/m^2", "progress term: weight of (v_COM,x - v_ref)^2 at every node (Herdt et "
-        "al. 2010); 0 is the paper's cost (docs/nmpc.md: without it the robot does not walk)",
-        0.0)
-    com_velocity_reference_mps: float = parameter_field(
-        0.35, "m/s", "v_ref of the progress term (times nmpc.DESCENDING_SPEED_FACTOR while "
-        "descending)", 0.0, 2.0)
+        1.0e4, "s^2/m^2", "progress term: weight of (v_COM,x - v_ref)^2 at every node, v_ref = "
+        "nmpc.COM_VELOCITY_REFERENCE_MPS (Herdt et al. 2010); 0 is the paper's cost (docs/nmpc.md: "
+        "without it the robot does not walk)", 0.0)
     foothold_weight: float = parameter_field(
         1.0e4, "1/m^2", "step placement: weight of the swing heel's distance to its foothold "
         "target at the last node (the COM's capture point + nmpc.FOOTHOLD_OFFSET_M, on the sensed "
@@ -155,9 +148,6 @@ class NmpcSettings:
     jit: bool = parameter_field(True, "", "compile the NLP's derivative functions to C (gcc -O1) "
                                 "once and cache them on disk (codegen.py); without a compiler they "
                                 "stay interpreted")
-    max_solve_ms: float = parameter_field(1000.0, "ms", "a solve slower than this counts as late: "
-                                          "the shifted previous plan is applied and counted as a "
-                                          "failure", 0.0)
     model: str = parameter_field("exact", "", "predictor: exact (hand-derived dynamics with the "
                                  "model parameters as NLP parameters) or rbf")
     input_delay_steps: int = parameter_field(

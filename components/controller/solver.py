@@ -31,7 +31,7 @@ from biped_cosim.components.controller.ocp import PhaseOcp
 STATUS_OK = 0
 STATUS_NOT_CONVERGED = 1  # the solver stopped early (iteration limit) with a usable point
 STATUS_FAILED = 2  # the QP/NLP failed: the fallback plan was applied
-STATUS_LATE = 3  # the solve took longer than max_solve_ms: the fallback plan was applied
+STATUS_LATE = 3  # the solve took longer than nmpc.MAX_SOLVE_MS: the fallback plan was applied
 STATUS_NAMES = {STATUS_OK: "ok", STATUS_NOT_CONVERGED: "not converged", STATUS_FAILED: "failed",
                 STATUS_LATE: "late"}
 
