@@ -201,7 +201,8 @@ def run_scenario(task) -> dict:
         record.update(status=summary.get("status", result.status),
                       error=(summary["error"] or {}).get("message")
                       if summary.get("error") else None,
-                      summary={k: v for k, v in summary.items() if k != "components"},
+                      summary={k: v for k, v in summary.items()
+                               if k not in ("components", "plant_event_log")},
                       solve_ms=solves, phase_at_push=phase_at_push)
     except Exception as error:  # noqa: BLE001 - a failing run is recorded, never lost
         record.update(status="error", error=f"{type(error).__name__}: {error}",

@@ -72,6 +72,10 @@ def standing_posture(feet_apart: float = 0.28, hip_x: float = 0.14, hip_z: float
 #: above the rear ankle; about (27.0, -12.1, 0, -28.6, 10.6) deg, inside Table 2 (conventions.md).
 DEFAULT_INITIAL_THETA = standing_posture()
 
+#: summary.json's `plant_event_log` keeps the last this many hybrid events (touchdowns, releases,
+#: re-landings, lift-offs, the fall), one line each; `plant_events` counts all of them
+EVENT_LOG_LENGTH = 200
+
 
 @dataclass(frozen=True)
 class PlantParameters:
@@ -337,7 +341,7 @@ class Plant(Component):
         self._summary = {"macro_steps": 0, "inside_steps": 0, "min_zmp_margin_m": math.inf,
                          "max_abs_torque_nm": 0.0, "min_com_vx": math.inf,
                          "initial_stance_x": state.stance_ankle[0], "events": 0,
-                         "max_abs_torso_rad": 0.0}
+                         "event_log": [], "max_abs_torso_rad": 0.0}
         self._update_outputs()
 
     # -- the initial state ---------------------------------------------------------------
@@ -424,6 +428,9 @@ class Plant(Component):
                 worst_margin = min(worst_margin, report.min_zmp_margin)
                 summary["min_com_vx"] = min(summary["min_com_vx"], report.min_com_vx)
                 summary["events"] += len(report.events)
+                summary["event_log"] = (summary["event_log"] + [
+                    f"t={e.time:.4f} s {e.kind}: {e.detail}" for e in report.events
+                ])[-EVENT_LOG_LENGTH:]
         except (ArithmeticError, np.linalg.LinAlgError) as error:
             raise ComponentStepError(f"{self.name}: step at t={current_time:.4f} s failed: "
                                      f"{error}") from error
@@ -476,11 +483,13 @@ class Plant(Component):
 
     # -- state and summary -------------------------------------------------------------------
     def _get_state(self):
-        return {"hybrid": self.backend.state, "summary": dict(self._summary)}
+        return {"hybrid": self.backend.state,
+                "summary": dict(self._summary, event_log=list(self._summary["event_log"]))}
 
     def _set_state(self, internal) -> None:
         self.backend.reset(internal["hybrid"])
         self._summary = dict(internal["summary"])
+        self._summary["event_log"] = list(self._summary.get("event_log", []))
 
     def replace_state(self, theta, theta_dot) -> None:
         """Put the robot at these angles (rad) and rates (rad/s), present labelling, with the stance
@@ -533,4 +542,6 @@ class Plant(Component):
             "min_com_vx": float(m["min_com_vx"]) if steps else float(self.outputs["com_vx"]),
             "max_abs_torso_deg": math.degrees(float(m.get("max_abs_torso_rad", 0.0)) if steps
                                               else abs(float(self.outputs["theta[3]"]))),
+            "plant_events": int(m["events"]),
+            "plant_event_log": list(m["event_log"]),
         }

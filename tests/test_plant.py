@@ -24,7 +24,7 @@ OUTPUTS = (
        "fall_reason", "fall_code"])
 SUMMARY_KEYS = {"fell", "fall_reason", "steps", "stairs_ascended", "stairs_descended", "distance_m",
                 "zmp_inside_fraction", "min_zmp_margin_m", "max_abs_torque_nm", "min_com_vx",
-                "max_abs_torso_deg"}
+                "max_abs_torso_deg", "plant_events", "plant_event_log"}
 
 
 def test_port_table_has_the_contracted_names_types_and_units():
@@ -195,7 +195,24 @@ def test_summary_has_the_interface_keys_and_the_walk_figures():
     assert summary["max_abs_torque_nm"] == pytest.approx(max(max(abs(v) for v in u)
                                                              for u in record["u"]))
     assert summary["zmp_inside_fraction"] == 1.0
+    touchdowns = [line for line in summary["plant_event_log"] if " touchdown: " in line]
+    assert len(touchdowns) == summary["steps"]
+    assert summary["plant_events"] == len(summary["plant_event_log"]) > summary["steps"]
     pickle.dumps(summary)
+
+
+def test_the_event_log_keeps_the_last_events_and_survives_a_state_round_trip(monkeypatch):
+    monkeypatch.setattr("biped_cosim.components.plant.EVENT_LOG_LENGTH", 2)
+    plant = make_plant(impact_model="paper")
+    walk(plant, duration=3.0)
+    state = plant.get_state()
+    summary = plant.summary()
+    assert summary["plant_events"] > 2 and len(summary["plant_event_log"]) == 2
+    assert all(line.startswith("t=") for line in summary["plant_event_log"])
+    walk(plant, duration=1.5, start_time=3.0)
+    assert plant.summary()["plant_event_log"] != summary["plant_event_log"]
+    plant.set_state(state)
+    assert plant.summary()["plant_event_log"] == summary["plant_event_log"]
 
 
 def test_u_held_is_the_torque_of_the_last_step():
