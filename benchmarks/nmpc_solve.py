@@ -6,8 +6,9 @@
    the solution it applied.
 2. Replays every recorded problem through each solver option from the same warm start and
    reports, side by side, median / p95 / max solve time per step, the failures, and how far the
-   first torque is from a tightly converged reference (ipopt, exact Hessian, tol 1e-9). The
-   last row is the default solver with `qp_options = "mpc"` (solver.FAST_QPOASES).
+   first torque is from a tightly converged reference (ipopt, exact Hessian, tol 1e-9). Every
+   row uses the default `qp_options = "mpc"` (solver.FAST_QPOASES) but the last, the default
+   solver with `qp_options = "library"` (qpOASES's own defaults).
 
     .venv/bin/python benchmarks/nmpc_solve.py [--seconds 4] [--stairs 0.2:0.35,...] [--jit]
         [--json out.json]
@@ -142,9 +143,9 @@ def main(argv=None) -> int:
 
     rows = [measure_variant(name, base.with_(**changes), problems, u_ref, options)
             for name, changes, options in variants]
-    # the default solver with qp_options = "mpc" (solver.FAST_QPOASES), side by side
-    rows.append(measure_variant("sqp" + (" + jit" if args.jit else "") + ", qp_options mpc",
-                                base.with_(solver="sqp", jit=args.jit, qp_options="mpc"),
+    # the default solver with qp_options = "library" (qpOASES's defaults), side by side
+    rows.append(measure_variant("sqp" + (" + jit" if args.jit else "") + ", qp_options library",
+                                base.with_(solver="sqp", jit=args.jit, qp_options="library"),
                                 problems, u_ref))
 
     print(f"\n{'solver':32s} {'median':>7s} {'p95':>7s} {'max':>7s} {'fail':>5s} "

@@ -499,9 +499,12 @@ def bench_nmpc(size: dict, say: Callable[[str], None]) -> dict:
     from biped_cosim.components.controller.settings import SOLVERS
     from biped_cosim.cosim import load_system
 
-    # every solver with the exact model, and the default solver with the RBF predictor
+    # every solver with the exact model, the default solver with the RBF predictor, and with
+    # qpOASES's own defaults for its QPs (qp_options = "library"; the default is "mpc")
     variants = {solver: {"controller.solver": solver} for solver in SOLVERS}
     variants["sqp, model=rbf"] = {"controller.solver": "sqp", "controller.model": "rbf"}
+    variants["sqp, qp_options=library"] = {"controller.solver": "sqp",
+                                           "controller.qp_options": "library"}
 
     base = load_system(NMPC_CONFIG)
     stop_time = round(size["steps"] * base.step_ticks / 1e9, 9)

@@ -76,10 +76,10 @@ def quiet_native_stdout(descriptors=(1,)):
 
 _QUIET_QPOASES = {"printLevel": "none", "error_on_fail": False, "enableRamping": False,
                   "enableFarBounds": False}
-#: qpOASES for the SQP's QPs by `qp_options`: "library", its defaults; "mpc", close to its MPC
-#: preset (Options::setToMPC): equality rows handled as such, every bound inactive at the start,
-#: no iterative refinement, drift correction, Cholesky refactorisation, flipping bounds or
-#: nonzero-curvature tests. On the 134 replayed problems of benchmarks/nmpc_solve.py "mpc" halves
+#: qpOASES for the SQP's QPs by `qp_options`: "library", its defaults; "mpc" (the default), close
+#: to its MPC preset (Options::setToMPC): equality rows handled as such, every bound inactive at
+#: the start, no iterative refinement, drift correction, Cholesky refactorisation, flipping bounds
+#: or nonzero-curvature tests. On the 134 replayed problems of benchmarks/nmpc_solve.py "mpc" halves
 #: the solve time with the same torque errors (docs/nmpc.md).
 LIBRARY_QPOASES = dict(_QUIET_QPOASES, nWSR=500)
 FAST_QPOASES = dict(LIBRARY_QPOASES, enableEqualities=True, initialStatusBounds="inactive",
