@@ -386,17 +386,11 @@ def command_fmus_ssp(args) -> int:
 
 
 def load_benchmark_suite():
-    """biped_cosim.benchmarks.suite of this checkout (benchmarks/ is not an installed package)."""
+    """biped_cosim.benchmarks.suite: the checkout's benchmarks/ (pyproject.toml's package-dir)."""
     directory = Path(__file__).resolve().parents[1] / "benchmarks"
     if not (directory / "suite.py").is_file():
         raise CliError(f"bench: the benchmark suite ({directory / 'suite.py'}) is only in a source "
                        "checkout")
-    if "benchmarks" not in sys.modules and importlib.util.find_spec("benchmarks") is None:
-        spec = importlib.util.spec_from_file_location(
-            "benchmarks", directory / "__init__.py", submodule_search_locations=[str(directory)])
-        package = importlib.util.module_from_spec(spec)
-        sys.modules["benchmarks"] = package
-        spec.loader.exec_module(package)
     return importlib.import_module("biped_cosim.benchmarks.suite")
 
 

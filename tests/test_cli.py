@@ -195,6 +195,17 @@ def test_the_console_script_is_installed():
         assert command in completed.stdout
 
 
+def test_bench_runs_from_the_console_script(tmp_path):
+    script = Path(sys.executable).parent / "biped-cosim"
+    report = tmp_path / "bench.json"
+    completed = subprocess.run([str(script), "bench", "--quick", "--only", "master", "--json",
+                                str(report)], capture_output=True, text=True, timeout=300,
+                               cwd=tmp_path)
+    assert completed.returncode == 0, completed.stderr
+    document = json.loads(report.read_text())
+    assert document["benchmarks"]["master"]["status"] == "ok"
+
+
 def test_progress_bar_draws_only_on_a_terminal():
     class Terminal(io.StringIO):
         def isatty(self):
