@@ -79,21 +79,43 @@ def measure_variant(name: str, settings: NmpcSettings, problems, u_ref,
         solvers[phase] = (ocp, solver)
     build_s = time.perf_counter() - compile_start
     compile_s = sum(codegen.COMPILE_SECONDS.values())
-    times, failures, errors = [], 0, []
+    times, failures, errors, torques = [], 0, [], []
+    qp_s = total_s = 0.0
     for (phase, P, guess, lam), reference_u in zip(problems, u_ref):
         ocp, solver = solvers[phase]
         result = solver.solve(P, guess, lam)
         times.append(result.time_ms)
+        qp_s, total_s = qp_s + qp_seconds(solver), total_s + 1e-3 * result.time_ms
+        torques.append(first_torque(ocp, result.w, P).tolist() if result.usable else None)
         if not result.usable:
             failures += 1
         elif reference_u is not None:
-            errors.append(float(np.max(np.abs(first_torque(ocp, result.w, P) - reference_u))))
+            errors.append(float(np.max(np.abs(np.array(torques[-1]) - reference_u))))
     t = np.array(times)
     return dict(solver=name, median_ms=float(np.median(t)), p95_ms=float(np.percentile(t, 95)),
                 max_ms=float(t.max()), failures=failures, steps=len(t),
                 torque_error_median_nm=float(np.median(errors)) if errors else None,
                 torque_error_p90_nm=float(np.percentile(errors, 90)) if errors else None,
-                build_s=round(build_s, 2), compile_s=round(compile_s, 2))
+                qp_share=qp_s / total_s if qp_s > 0.0 else None,
+                build_s=round(build_s, 2), compile_s=round(compile_s, 2), first_torques=torques)
+
+
+def qp_seconds(solver) -> float:
+    """Seconds the last solve spent in its QPs, by sqpmethod's own timer; 0 for the other solvers
+    (and after a failure, when the solver was rebuilt)."""
+    try:
+        return float(solver.solver.stats().get("t_wall_QP", 0.0))
+    except (AttributeError, RuntimeError):
+        return 0.0
+
+
+def largest_torque_difference(row_a: dict, row_b: dict) -> tuple[float, int]:
+    """max |u0_a - u0_b| (N m) over the problems both rows solved, and their number."""
+    pairs = [(a, b) for a, b in zip(row_a["first_torques"], row_b["first_torques"])
+             if a is not None and b is not None]
+    if not pairs:
+        return float("nan"), 0
+    return max(float(np.max(np.abs(np.array(a) - np.array(b)))) for a, b in pairs), len(pairs)
 
 
 def main(argv=None) -> int:
@@ -149,13 +171,19 @@ def main(argv=None) -> int:
                                 problems, u_ref))
 
     print(f"\n{'solver':32s} {'median':>7s} {'p95':>7s} {'max':>7s} {'fail':>5s} "
-          f"{'|du0| med/p90 (N m)':>20s} {'build/compile s':>16s}")
+          f"{'|du0| med/p90 (N m)':>20s} {'QP share':>9s} {'build/compile s':>16s}")
     for r in rows:
         err = (f"{r['torque_error_median_nm']:.2f}/{r['torque_error_p90_nm']:.2f}"
                if r["torque_error_median_nm"] is not None else "-")
+        share = f"{100 * r['qp_share']:.0f} %" if r["qp_share"] is not None else "-"
         print(f"{r['solver']:32s} {r['median_ms']:7.2f} {r['p95_ms']:7.2f} {r['max_ms']:7.1f} "
-              f"{r['failures']:5d} {err:>20s} {r['build_s']:7.2f}/{r['compile_s']:.1f}")
+              f"{r['failures']:5d} {err:>20s} {share:>9s} {r['build_s']:7.2f}/{r['compile_s']:.1f}")
     print("(target: median < 5 ms, p95 < 30 ms)")
+    default_row = next(r for r in rows if r["solver"] == ("sqp (sqpmethod) + jit (default)"
+                                                          if args.jit else "sqp (sqpmethod)"))
+    difference, count = largest_torque_difference(rows[-1], default_row)
+    print(f"first torques, {rows[-1]['solver']} against {default_row['solver']}: max |du0| = "
+          f"{difference:.3g} N m over the {count} problems both solved")
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=1))
     return 0

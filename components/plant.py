@@ -427,10 +427,11 @@ class Plant(Component):
                 torques = list(self.backend.state.torques)
                 worst_margin = min(worst_margin, report.min_zmp_margin)
                 summary["min_com_vx"] = min(summary["min_com_vx"], report.min_com_vx)
-                summary["events"] += len(report.events)
-                summary["event_log"] = (summary["event_log"] + [
-                    f"t={e.time:.4f} s {e.kind}: {e.detail}" for e in report.events
-                ])[-EVENT_LOG_LENGTH:]
+                if report.events:
+                    summary["events"] += len(report.events)
+                    summary["event_log"] = (summary["event_log"] + [
+                        f"t={e.time:.4f} s {e.kind}: {e.detail}" for e in report.events
+                    ])[-EVENT_LOG_LENGTH:]
         except (ArithmeticError, np.linalg.LinAlgError) as error:
             raise ComponentStepError(f"{self.name}: step at t={current_time:.4f} s failed: "
                                      f"{error}") from error

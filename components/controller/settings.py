@@ -140,7 +140,7 @@ class NmpcSettings:
     sqp_max_iter: int = parameter_field(15, "1", "iterations of the sqp solver", 1, 1000)
     qp_options: str = parameter_field(
         "mpc", "", "qpOASES's options for the SQP's QPs: mpc (close to its MPC preset, "
-        "solver.FAST_QPOASES) or library (its defaults: the same first torques to 1e-12 N m in "
+        "solver.FAST_QPOASES) or library (its defaults: the same first torques to 3e-10 N m in "
         "twice the solve time; docs/nmpc.md)")
     torque_projection: bool = parameter_field(
         True, "", "project the applied torque onto the OCP's own constraints at the measured state "
