@@ -418,9 +418,11 @@ class HandDerivedBackend:
         counts = is_new_step(s.front_lift_x, ankle[0], self.foot_length)
         ascended = s.stairs_ascended + (1 if counts and new_z > old_z + 1e-9 else 0)
         descended = s.stairs_descended + (1 if counts and new_z < old_z - 1e-9 else 0)
+        landing = (float(vector[_V_ANKLE_W]), float(vector[_V_ANKLE_W + 1]))
         report.events.append(HybridEvent(
             s.time, "touchdown", f"swing foot at x={ankle[0]:.4f} m on the tread at z={new_z:.4f} "
-            f"m, impulse ({impulse[0]:.4g}, {impulse[1]:.4g}) N.s"))
+            f"m, landing at ({landing[0]:.3g}, {landing[1]:.3g}) m/s, impulse ({impulse[0]:.4g}, "
+            f"{impulse[1]:.4g}) N.s"))
         s = s.evolve(theta_dot=tuple(outcome.theta_dot_plus), phase=DOUBLE_SUPPORT,
                      step_count=s.step_count + (1 if counts else 0), stairs_ascended=ascended,
                      stairs_descended=descended, front_lift_x=None)
@@ -469,6 +471,8 @@ class HandDerivedBackend:
         if reason is not None:
             return self._fall(s, f"released rear foot came back down: {reason} at t={s.time:.4f} s",
                               report)
+        vector = self._sample_vector(SINGLE_SUPPORT, np.r_[s.theta, s.theta_dot])
+        landing = (float(vector[_V_ANKLE_W]), float(vector[_V_ANKLE_W + 1]))
         outcome, _ = self._impact(np.array(s.theta), np.array(s.theta_dot),
                                   released_foot="front foot")
         if outcome.violation is not None:
@@ -485,7 +489,8 @@ class HandDerivedBackend:
         self._cache_key = None
         report.events.append(HybridEvent(
             s.time, "relanding_rear", f"the released rear foot came back down at x={rear[0]:.4f} "
-            f"m, impulse ({outcome.front_impulse[0]:.4g}, {outcome.front_impulse[1]:.4g}) N.s"
+            f"m, landing at ({landing[0]:.3g}, {landing[1]:.3g}) m/s, impulse "
+            f"({outcome.front_impulse[0]:.4g}, {outcome.front_impulse[1]:.4g}) N.s"
             + ("; the front foot left the ground" if outcome.released else "; double support")))
         return s
 

@@ -328,6 +328,13 @@ class DrakeHybridBiped(LeafSystem):
         impulse = -np.linalg.solve(jacobian @ mass_inv_jt, jacobian @ theta_dot_minus)
         return theta_dot_minus + mass_inv_jt @ impulse, impulse
 
+    def swing_ankle_velocity(self, theta, theta_dot) -> np.ndarray:
+        """The swing ankle's (x, z) velocity (m/s), Drake's Jacobian."""
+        theta_dot = np.asarray(theta_dot, float)
+        self._load(theta, theta_dot)
+        jacobian, _ = self._swing_jacobian_and_bias()
+        return jacobian @ theta_dot
+
     def swing_ankle_offset(self, theta) -> np.ndarray:
         """The swing ankle's (x, z) relative to the stance ankle (m)."""
         self._load(theta, np.zeros(NUM_LINKS))
@@ -581,6 +588,7 @@ class DrakeHybridBiped(LeafSystem):
         if reason is not None:
             self._fall(working, f"{reason} at t={working.time:.4f} s")
             return
+        landing = self.swing_ankle_velocity(theta, working.theta_dot)
         outcome = self.unilateral_impact(theta, working.theta_dot)
         if outcome.violation is not None:
             self._fall(working, f"{outcome.violation} at x={ankle[0]:.4f} m, t={working.time:.4f} "
@@ -592,7 +600,8 @@ class DrakeHybridBiped(LeafSystem):
         counts = is_new_step(mode.front_lift_x, ankle[0], self.foot_length)
         working.new_events.append(HybridEvent(
             working.time, "touchdown", f"swing foot at x={ankle[0]:.4f} m on the tread at "
-            f"z={new_z:.4f} m, impulse ({impulse[0]:.4g}, {impulse[1]:.4g}) N.s"))
+            f"z={new_z:.4f} m, landing at ({landing[0]:.3g}, {landing[1]:.3g}) m/s, impulse "
+            f"({impulse[0]:.4g}, {impulse[1]:.4g}) N.s"))
         working.theta_dot = np.array(outcome.theta_dot_plus)
         working.mode = replace(
             mode, phase=DOUBLE_SUPPORT, step_count=mode.step_count + (1 if counts else 0),
@@ -633,6 +642,7 @@ class DrakeHybridBiped(LeafSystem):
             self._fall(working, f"released rear foot came back down: {reason} at "
                        f"t={working.time:.4f} s")
             return
+        landing = self.swing_ankle_velocity(working.theta, working.theta_dot)
         outcome = self.unilateral_impact(working.theta, working.theta_dot, "front foot")
         if outcome.violation is not None:
             self._fall(working, f"released rear foot came back down: {outcome.violation} at "
@@ -650,8 +660,8 @@ class DrakeHybridBiped(LeafSystem):
                                front_lift_x=old_stance_x if outcome.released else mode.front_lift_x)
         working.new_events.append(HybridEvent(
             working.time, "relanding_rear", f"the released rear foot came back down at "
-            f"x={rear_x:.4f} m, impulse ({outcome.front_impulse[0]:.4g}, "
-            f"{outcome.front_impulse[1]:.4g}) N.s"
+            f"x={rear_x:.4f} m, landing at ({landing[0]:.3g}, {landing[1]:.3g}) m/s, impulse "
+            f"({outcome.front_impulse[0]:.4g}, {outcome.front_impulse[1]:.4g}) N.s"
             + ("; the front foot left the ground" if outcome.released else "; double support")))
 
     def lift_front(self, working: _Working, why: str) -> None:
