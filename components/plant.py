@@ -204,6 +204,10 @@ INPUT_PORTS = (
     Port("torso_torque_ext", "input", "Real", "N.m", 0.0, "external torque on the torso (+theta3)"),
     Port("lift_off_request", "input", "Boolean", "", False,
          "true at a macro step's start ends double support at once"),
+    *vector_ports("u_release", 5, "input", "N.m", "joint torque held from a touchdown that "
+                  "releases the rear foot to the step's end (the labels after it), if valid"),
+    Port("u_release_valid", "input", "Boolean", "", False,
+         "true: u_release replaces the relabelled held torque at a release in this step"),
 )
 
 OUTPUT_PORTS = (
@@ -408,6 +412,8 @@ class Plant(Component):
                                      f'{value!r}')
         u = [float(self.inputs[f"u[{i}]"]) for i in range(1, 6)]
         request = bool(self.inputs["lift_off_request"])
+        release = ([float(self.inputs[f"u_release[{i}]"]) for i in range(1, 6)]
+                   if self.inputs["u_release_valid"] else None)
         external = float(self.inputs["torso_torque_ext"])
         t_end = current_time + step_size
         p = self.parameters
@@ -423,7 +429,7 @@ class Plant(Component):
         try:
             for k, (a, b) in enumerate(zip(cuts[:-1], cuts[1:])):
                 report = self.backend.advance(a, b - a, torques, external + self._push_torque(a),
-                                              request and k == 0)
+                                              request and k == 0, release)
                 torques = list(self.backend.state.torques)
                 worst_margin = min(worst_margin, report.min_zmp_margin)
                 summary["min_com_vx"] = min(summary["min_com_vx"], report.min_com_vx)

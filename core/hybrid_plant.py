@@ -132,6 +132,7 @@ class HandDerivedBackend:
         self.integration = integration or IntegrationSettings()
         self.foot_length = robot.foot_length_m
         ssp_rhs, dsp_rhs, ssp_sample, dsp_sample = _functions()
+        self._release_torques = None  # advance's release_torques, for a release in this step
         self._rhs = {SINGLE_SUPPORT: _Buffered(ssp_rhs), DOUBLE_SUPPORT: _Buffered(dsp_rhs)}
         self._sample = {SINGLE_SUPPORT: _Buffered(ssp_sample),
                         DOUBLE_SUPPORT: _Buffered(dsp_sample)}
@@ -172,8 +173,9 @@ class HandDerivedBackend:
             com_velocity=(float(vector[_V_COM]), float(vector[_V_COM + 1])))
 
     def advance(self, t0: float, h: float, u, external_torso_torque: float,
-                lift_off_request: bool) -> StepReport:
+                lift_off_request: bool, release_torques=None) -> StepReport:
         report = StepReport()
+        self._release_torques = release_torques
         t_end = float(t0) + float(h)
         s = self._state.evolve(time=float(t0))
         self._torso_torque = float(external_torso_torque)
@@ -429,6 +431,8 @@ class HandDerivedBackend:
         if not outcome.released:
             return s
         s = self._lift_off(s, keep_torques=False)
+        if self._release_torques is not None:  # the controller's torque for after the release
+            s = s.evolve(torques=tuple(float(v) for v in self._release_torques))
         vx, vz = outcome.rear_velocity
         report.events.append(HybridEvent(
             s.time, "release_rear", f"the ground would pull the rear foot (P_z = "

@@ -162,6 +162,8 @@ class _Working:
     mode: HybridMode
     torso_torque: float = 0.0
     new_events: list = field(default_factory=list)
+    #: held from a touchdown that releases the rear foot (the new labels), or None: relabelled
+    release_torques: tuple | None = None
 
 
 class DrakeHybridBiped(LeafSystem):
@@ -209,6 +211,9 @@ class DrakeHybridBiped(LeafSystem):
         self.joint_torques_port = self.DeclareVectorInputPort("joint_torques", NUM_LINKS)
         self.torso_torque_port = self.DeclareVectorInputPort("torso_torque", 1)
         self.lift_off_request_port = self.DeclareVectorInputPort("lift_off_request", 1)
+        #: [valid (1.0) or not, then the 5 torques held from a touchdown that releases the rear
+        #: foot, in the labels after it]
+        self.release_torques_port = self.DeclareVectorInputPort("release_torques", NUM_LINKS + 1)
 
         # -- outputs
         self.DeclareVectorOutputPort("state", 2 * NUM_LINKS, self._calc_state_output,
@@ -420,9 +425,13 @@ class DrakeHybridBiped(LeafSystem):
 
     def _read(self, context) -> _Working:
         x = context.get_continuous_state_vector().CopyToVector()
+        release = None  # the port may stay unconnected (then: the relabelled held torques)
+        if self.release_torques_port.HasValue(context):
+            value = self.release_torques_port.Eval(context)
+            release = tuple(float(v) for v in value[1:]) if value[0] > 0.5 else None
         return _Working(context.get_time(), x[:NUM_LINKS], x[NUM_LINKS:],
                         self.get_stance_ankle(context), self.get_mode(context),
-                        self._torso_torque(context))
+                        self._torso_torque(context), release_torques=release)
 
     def _write(self, state, working: _Working) -> None:
         """Write a transformed hybrid state into the State of an unrestricted update."""
@@ -610,6 +619,8 @@ class DrakeHybridBiped(LeafSystem):
             stairs_descended=mode.stairs_descended + (1 if counts and new_z < old_z - 1e-9 else 0))
         if outcome.released:
             self.relabel(working, keep_torques=False)
+            if working.release_torques is not None:  # the controller's torque for after it
+                working.mode = replace(working.mode, torques=working.release_torques)
             vx, vz = outcome.rear_velocity
             working.new_events.append(HybridEvent(
                 working.time, "release_rear", f"the ground would pull the rear foot: released at "

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from biped_cosim.interface.component import ComponentError
-from biped_cosim.components.controller.nmpc import Controller
+from biped_cosim.components.controller.nmpc import FOOTHOLD_OFFSET_M, Controller
 from biped_cosim.components.controller.solver import STATUS_OK
 from biped_cosim.core.plant_checks import assumption_margins
 
@@ -84,6 +84,25 @@ def test_short_closed_loop_keeps_every_cop_in_its_foot():
     assert set(stats) == {"nmpc_solve_ms", "solver_failures"}
     assert set(stats["nmpc_solve_ms"]) == {"median", "p95", "max"}
     assert all(math.isfinite(c["lyapunov_value"]) and c["lyapunov_value"] >= 0.0 for c in commands)
+
+
+def test_the_leg_exchange_rule_walks_through_released_touchdowns_on_unilateral_contacts():
+    """lift_off_rule = "at_impact" on the plant's unilateral contacts: each touchdown pulls the rear
+    foot and releases it, the controller sends the new stance leg's torque for after it
+    (u_release), and the released foot does not come back down; the foothold is behind the
+    capture point. With the default rule the same touchdown chatters (docs/campaign.md)."""
+    plant, controller, loop = make_loop({"impact_model": "unilateral"},
+                                        {"lift_off_rule": "at_impact"})
+    assert controller.nmpc.foothold_offset_m == -FOOTHOLD_OFFSET_M < 0.0
+    commands = loop.run(2.1)
+    summary = plant.summary()
+    assert not summary["fell"], summary["fall_reason"]
+    log = summary["plant_event_log"]
+    releases = [line for line in log if " release_rear: " in line]
+    assert summary["steps"] >= 3 and len(releases) == summary["steps"]
+    assert not any(" relanding_rear: " in line for line in log)
+    assert any(c["u_release_valid"] for c in commands)
+    assert summary["zmp_inside_fraction"] == 1.0
 
 
 def test_a_paused_run_continues_identically():

@@ -84,6 +84,22 @@ def test_a_touchdown_that_would_pull_the_rear_foot_releases_it_and_it_relands(ba
     assert paper.get_outputs()["phase"] == 1
 
 
+@pytest.mark.parametrize("backend", ["hand", "drake"])
+def test_a_release_holds_the_controllers_torque_for_after_it(backend):
+    """u_release (valid) replaces the relabelled held torque at a release, on both backends."""
+    from biped_cosim.core.plant_backend import relabel_torques
+    plant = make_plant(backend=backend, **PUSHED_WALK)
+    release_u = (0.0, 11.0, -12.0, 13.0, -14.0)
+    plant.set_inputs({**{f"u_release[{i + 1}]": v for i, v in enumerate(release_u)},
+                      "u_release_valid": True})
+    events = recording(plant)
+    walk(plant, duration=1.08)      # the touchdown at 1.0707 s releases the rear foot
+    kinds = [e.kind for e in events]
+    after = kinds[kinds.index("release_rear") + 1:]
+    expected = relabel_torques(release_u) if "relanding_rear" in after else release_u
+    np.testing.assert_allclose(plant.backend.state.torques, expected, atol=1e-12)
+
+
 def test_the_released_rear_foot_leaves_upward_and_single_support_follows_on_the_new_foot():
     plant = make_plant(**PUSHED_WALK)
     events = recording(plant)

@@ -15,6 +15,11 @@ Rules (`NmpcSettings.lift_off_rule`):
   `LIFT_OFF_CAPTURE_MARGIN_M` ahead of the front ankle: on the front foot alone the ankle torque
   can only hold a capture point inside that foot (Pratt et al. 2006, Englsberger et al. 2015);
   lifting off with it behind the front ankle stalls the robot there and it falls back (default);
+* ``at_impact``: for the plant's unilateral contacts, where a touchdown whose map (4) would pull
+  the rear foot releases it: double support ends at that impact (a leg exchange, as in hybrid
+  zero dynamics walking); the controller then places the foothold behind the capture point and
+  sends the new stance leg's torque for after the release (nmpc.py). A double support that does
+  happen (the start) ends by the ``capture_point`` rule;
 * ``never``: the paper's (missing) rule: the robot stays in double support.
 """
 
@@ -52,7 +57,7 @@ def lift_off_requested(settings: NmpcSettings, state: DoubleSupportState) -> boo
                   or state.com_x_m >= state.front_ankle_x_m + LIFT_OFF_COM_OFFSET_M)
     if rule == "rear_force":
         return rear_force
-    if rule == "capture_point":
+    if rule in ("capture_point", "at_impact"):
         return rear_force and (state.capture_point_x_m
                                >= state.front_ankle_x_m + LIFT_OFF_CAPTURE_MARGIN_M)
     if rule == "never":

@@ -34,7 +34,9 @@ from biped_cosim.core.robot import RobotParameters
 
 #: at most this many SQP iterations right after a phase change (cold start; stops when converged)
 TRANSITION_ITERATIONS = 30
-#: m: the foothold target is the COM's capture point plus this (step placement, foothold_weight)
+#: m: the foothold target is the COM's capture point plus this (step placement, foothold_weight);
+#: minus this with lift_off_rule = "at_impact", so that the new stance leg can carry the COM over
+#: it after the leg exchange (the capture point past its ankle)
 FOOTHOLD_OFFSET_M = 0.10
 #: v_ref is multiplied by this while a lower tread is ahead or aimed at, or the swing foot leaves a
 #: higher tread (descending, the COM must not pass the stance toe before the foot is down)
@@ -59,6 +61,9 @@ class ControlOutput:
     cost: float
     lyapunov: float
     plan: dict = field(default_factory=dict)
+    #: lift_off_rule = "at_impact": the torque for after a touchdown that releases the rear foot
+    #: (the new labels), when one may come within the step
+    release_u: np.ndarray | None = None
 
 
 class Nmpc:
@@ -106,6 +111,12 @@ class Nmpc:
         self.terrain.set_state(state["terrain"])
 
     @property
+    def foothold_offset_m(self) -> float:
+        """The foothold target's offset from the capture point (m; FOOTHOLD_OFFSET_M)."""
+        at_impact = self.settings.lift_off_rule == "at_impact"
+        return -FOOTHOLD_OFFSET_M if at_impact else FOOTHOLD_OFFSET_M
+
+    @property
     def failures(self) -> int:
         return self.memory["failures"]
 
@@ -135,7 +146,7 @@ class Nmpc:
         terrain = self.terrain.parameters(reading, swing_start_z, points["hip"][1], front_z,
                                           destination)
         terrain.update(v_ref=COM_VELOCITY_REFERENCE_MPS, w_v=st.com_velocity_weight,
-                       w_f=st.foothold_weight, xi_offset=FOOTHOLD_OFFSET_M,
+                       w_f=st.foothold_weight, xi_offset=self.foothold_offset_m,
                        w_td=st.foothold_weight, lift_flag=0.0, td_enable=1.0)
         if phase == SINGLE_SUPPORT:
             terrain["lift_flag"] = self._lift_flag(theta, theta_dot, reading)
@@ -193,7 +204,7 @@ class Nmpc:
         com = points["com"]
         com_vx = float(self.model.com_velocity(theta, theta_dot)[0])
         omega = np.sqrt(self.robot.gravity_mps2 / max(float(com[1]), 0.3))
-        target = float(com[0]) + com_vx / omega + FOOTHOLD_OFFSET_M
+        target = float(com[0]) + com_vx / omega + self.foothold_offset_m
         mem["destination"] = self.terrain.choose_destination(reading, target)
         mem["destination_stance"] = reading.stance_x
         return mem["destination"]
@@ -232,6 +243,9 @@ class Nmpc:
         self.terrain.update(reading)
         if phase == SINGLE_SUPPORT:
             out = self._solve(SINGLE_SUPPORT, theta, theta_dot, reading, model_p)
+            if (st.lift_off_rule == "at_impact" and out.plan
+                    and self._near_touchdown(theta, out.plan["P"], 0.02)):
+                self._add_release_torque(out, theta, theta_dot, reading, model_p)
             mem["solve_ms"].append(out.solve_ms)
             return out
         out = self._solve(DOUBLE_SUPPORT, theta, theta_dot, reading, model_p)
@@ -258,6 +272,25 @@ class Nmpc:
         out.solve_ms = total_ms
         mem["solve_ms"].append(total_ms)
         return out
+
+    def _add_release_torque(self, out: ControlOutput, theta, theta_dot, reading, model_p) -> None:
+        """`out.release_u`: if a touchdown now would release the rear foot (map (4) would pull it),
+        the single-support torque of the new stance leg after it: the impact with the rear foot
+        free (BipedModel.released_impact_map), relabelled, and its OCP solved; the memory is kept
+        as it was (the plant's next state tells which way the step went)."""
+        v_plus, impulse = self.model.impact_map(theta, theta_dot)
+        if self.model.rear_impact_impulse(theta, theta_dot, v_plus, impulse)[1] >= 0.0:
+            return
+        released, _, _ = self.model.released_impact_map(theta, theta_dot)
+        new_theta, new_theta_dot = relabel(theta, released)
+        new_reading = self._reading_after_lift_off(theta, reading)
+        saved = copy.deepcopy(self.memory)
+        after = self._solve(SINGLE_SUPPORT, new_theta, new_theta_dot, new_reading, model_p,
+                            swing_start_z=reading.stance_z, remember=False)
+        self.memory = saved
+        out.solve_ms += after.solve_ms
+        if after.status in (STATUS_OK, STATUS_NOT_CONVERGED) and after.plan:
+            out.release_u = after.u
 
     def _lift_off_now(self, out: ControlOutput, theta, theta_dot) -> bool:
         if not out.plan:
@@ -426,6 +459,10 @@ class Controller(Component):
         *vector_ports("u", 5, "output", "N.m", "joint torque"),
         Port("lift_off_request", "output", "Boolean", "", False,
              "true: end double support (lift the rear foot) at the end of this step"),
+        *vector_ports("u_release", 5, "output", "N.m", "torque for after a touchdown that releases "
+                      "the rear foot (the new labels; lift_off_rule = at_impact)"),
+        Port("u_release_valid", "output", "Boolean", "", False,
+             "true: u_release holds a torque for this step"),
         Port("solve_time_ms", "output", "Real", "ms", 0.0, "wall time of this step's solve"),
         Port("solver_status", "output", "Integer", "", 0,
              "0 ok, 1 not converged, 2 failed (fallback), 3 late (fallback)"),
@@ -468,6 +505,10 @@ class Controller(Component):
         for i in range(5):
             self.outputs[f"u[{i + 1}]"] = float(out.u[i])
         self.outputs["lift_off_request"] = bool(out.lift_off_request)
+        release = out.release_u if out.release_u is not None else np.zeros(5)
+        self.outputs["u_release_valid"] = out.release_u is not None
+        for i in range(5):
+            self.outputs[f"u_release[{i + 1}]"] = float(release[i])
         self.outputs["solve_time_ms"] = float(out.solve_ms)
         self.outputs["solver_status"] = int(out.status)
         self.outputs["solver_failures"] = int(self.nmpc.failures)

@@ -21,7 +21,7 @@ from biped_cosim.core.robot import TABLE2_THETA_MAX_DEG, TABLE2_THETA_MIN_DEG, T
 SOLVERS = ("sqp-rti", "sqp", "ipopt")
 QP_OPTIONS = ("library", "mpc")
 MODELS = ("exact", "rbf")
-LIFT_OFF_RULES = ("rear_force", "capture_point", "never")
+LIFT_OFF_RULES = ("rear_force", "capture_point", "at_impact", "never")
 
 # Fixed values used by both the OCP (ocp.py, ocp_build.py, swing_geometry.py) and the torque
 # projection (safety.py). They are not settings: docs/nmpc.md ("Settings") lists them with the
@@ -132,7 +132,11 @@ class NmpcSettings:
     lift_off_rule: str = parameter_field(
         "capture_point", "", "when double support ends (lift_off.py): capture_point (the "
         "rear_force rule and the capture point ahead of the front ankle), rear_force (the rear "
-        "foot nearly unloaded, or the COM ahead of the front ankle), never (the paper: no rule)")
+        "foot nearly unloaded, or the COM ahead of the front ankle), at_impact (for the plant's "
+        "unilateral contacts: a touchdown that releases the rear foot ends it at once, a leg "
+        "exchange; the foothold behind the capture point and the new stance leg's torque for "
+        "after the release, u_release; a double support, as at the start, ends by capture_point), "
+        "never (the paper: no rule)")
     # -- numerics -----------------------------------------------------------------------------
     solver: str = parameter_field("sqp", "", "sqp-rti (one Gauss-Newton SQP iteration per "
                                   "step, qpOASES), sqp (CasADi sqpmethod + qpOASES, Gauss-Newton "
