@@ -388,8 +388,9 @@ class HandDerivedBackend:
         vector = self._sample_vector(SINGLE_SUPPORT, np.r_[s.theta, s.theta_dot])
         ax, az = s.stance_ankle
         ankle = (ax + float(vector[_ANKLE_W]), az + float(vector[_ANKLE_W + 1]))
+        landing = (float(vector[_V_ANKLE_W]), float(vector[_V_ANKLE_W + 1]))  # its velocity
         if ankle[0] <= ax:
-            return self._relanding(s, ankle, report)
+            return self._relanding(s, ankle, landing, report)
         # a foot that left in place comes back 0.05 mm in (touchdown_witness): the slack's tolerance
         tolerance = (self.checks.contact_tolerance
                      if is_new_step(s.front_lift_x, ankle[0], self.foot_length)
@@ -420,7 +421,6 @@ class HandDerivedBackend:
         counts = is_new_step(s.front_lift_x, ankle[0], self.foot_length)
         ascended = s.stairs_ascended + (1 if counts and new_z > old_z + 1e-9 else 0)
         descended = s.stairs_descended + (1 if counts and new_z < old_z - 1e-9 else 0)
-        landing = (float(vector[_V_ANKLE_W]), float(vector[_V_ANKLE_W + 1]))
         report.events.append(HybridEvent(
             s.time, "touchdown", f"swing foot at x={ankle[0]:.4f} m on the tread at z={new_z:.4f} "
             f"m, landing at ({landing[0]:.3g}, {landing[1]:.3g}) m/s, impulse ({impulse[0]:.4g}, "
@@ -465,8 +465,9 @@ class HandDerivedBackend:
         self.last_impact_outcome = outcome
         return outcome, stance
 
-    def _relanding(self, s: HybridState, ankle, report: StepReport) -> HybridState:
-        """Unilateral: a released rear foot comes back down behind the stance foot (not a step).
+    def _relanding(self, s: HybridState, ankle, landing, report: StepReport) -> HybridState:
+        """Unilateral: a released rear foot comes back down behind the stance foot (not a step),
+        at `ankle` with the velocity `landing` (m, m/s).
         Its landing must rest on its tread; the plastic impact with the stance foot pinned, or
         released where the ground would pull it (`resolve_impact`); then the re-landed foot is the
         rear (stance) foot again: double support, or single support on it if the other left."""
@@ -475,8 +476,6 @@ class HandDerivedBackend:
         if reason is not None:
             return self._fall(s, f"released rear foot came back down: {reason} at t={s.time:.4f} s",
                               report)
-        vector = self._sample_vector(SINGLE_SUPPORT, np.r_[s.theta, s.theta_dot])
-        landing = (float(vector[_V_ANKLE_W]), float(vector[_V_ANKLE_W + 1]))
         outcome, _ = self._impact(np.array(s.theta), np.array(s.theta_dot),
                                   released_foot="front foot")
         if outcome.violation is not None:

@@ -580,8 +580,9 @@ class DrakeHybridBiped(LeafSystem):
         offset = self.swing_ankle_offset(theta)
         ankle = (ax + float(offset[0]), az + float(offset[1]))
         w = self.foot_length
+        landing = self.swing_ankle_velocity(theta, working.theta_dot)
         if ankle[0] <= ax:
-            self._relanding(working, ankle)
+            self._relanding(working, ankle, landing)
             return
         # a foot that left in place comes back 0.05 mm in (touchdown_witness): the slack's tolerance
         tolerance = (self.checks.contact_tolerance
@@ -597,7 +598,6 @@ class DrakeHybridBiped(LeafSystem):
         if reason is not None:
             self._fall(working, f"{reason} at t={working.time:.4f} s")
             return
-        landing = self.swing_ankle_velocity(theta, working.theta_dot)
         outcome = self.unilateral_impact(theta, working.theta_dot)
         if outcome.violation is not None:
             self._fall(working, f"{outcome.violation} at x={ankle[0]:.4f} m, t={working.time:.4f} "
@@ -644,7 +644,7 @@ class DrakeHybridBiped(LeafSystem):
         self.last_impact_outcome = outcome
         return outcome
 
-    def _relanding(self, working: _Working, ankle) -> None:
+    def _relanding(self, working: _Working, ankle, landing) -> None:
         """Unilateral: the released rear foot came back down behind the stance foot (see the hand
         backend's `_relanding`): impact, then the re-landed foot is the rear (stance) foot again."""
         reason = classify_landing(self.terrain, ankle, self.foot_length,
@@ -653,7 +653,6 @@ class DrakeHybridBiped(LeafSystem):
             self._fall(working, f"released rear foot came back down: {reason} at "
                        f"t={working.time:.4f} s")
             return
-        landing = self.swing_ankle_velocity(working.theta, working.theta_dot)
         outcome = self.unilateral_impact(working.theta, working.theta_dot, "front foot")
         if outcome.violation is not None:
             self._fall(working, f"released rear foot came back down: {outcome.violation} at "
