@@ -3,7 +3,7 @@
     plant = DrakeHybridBiped(terrain, ..., macro_step_s=0.03)     (drake_ref/hybrid_plant.py)
     sensor = StairSensor(terrain):  stance_ankle_position -> reading (7)
     nmpc = NmpcSystem(controller parameters):
-        state, mode, reading -> joint_torques, lift_off_request
+        state, mode, reading -> joint_torques, lift_off_request, touchdown_torques
 
 `build_closed_loop(...)` wires them with a DiagramBuilder; `simulate_closed_loop(...)` runs the
 Diagram under a Drake Simulator and logs one row per macro step (what results.csv holds for the
@@ -54,7 +54,8 @@ class StairSensor(LeafSystem):
 
 class NmpcSystem(LeafSystem):
     """The NMPC Controller component (components/controller/nmpc.py) as a Drake system: a periodic
-    discrete update every `step_s` holding [u1..u5, lift_off_request] in its discrete state."""
+    discrete update every `step_s` holding [u1..u5, lift_off_request, u_touchdown_valid,
+    u_touchdown1..5] in its discrete state (the last six: the plant's touchdown_torques port)."""
 
     def __init__(self, controller_parameters: dict | None = None, step_s: float = MACRO_STEP_S):
         super().__init__()
@@ -69,11 +70,13 @@ class NmpcSystem(LeafSystem):
         self.state_port = self.DeclareVectorInputPort("state", 2 * NUM_LINKS)
         self.mode_port = self.DeclareAbstractInputPort("mode", AbstractValue.Make(HybridMode()))
         self.reading_port = self.DeclareVectorInputPort("reading", len(READING_NAMES))
-        self._command = self.DeclareDiscreteState(NUM_LINKS + 1)
+        self._command = self.DeclareDiscreteState(2 * NUM_LINKS + 2)
         self.DeclarePeriodicDiscreteUpdateEvent(self.step_s, 0.0, self._update)
         self.DeclareVectorOutputPort("joint_torques", NUM_LINKS, self._calc_torques,
                                      prerequisites_of_calc={self.xd_ticket()})
         self.DeclareVectorOutputPort("lift_off_request", 1, self._calc_request,
+                                     prerequisites_of_calc={self.xd_ticket()})
+        self.DeclareVectorOutputPort("touchdown_torques", NUM_LINKS + 1, self._calc_touchdown,
                                      prerequisites_of_calc={self.xd_ticket()})
         self.solve_ms: list[float] = []
 
@@ -100,7 +103,8 @@ class NmpcSystem(LeafSystem):
         out = self.controller.get_outputs()
         self.solve_ms.append(float(out["solve_time_ms"]))
         command = ([out[f"u[{i}]"] for i in range(1, NUM_LINKS + 1)]
-                   + [float(out["lift_off_request"])])
+                   + [float(out["lift_off_request"]), float(out["u_touchdown_valid"])]
+                   + [out[f"u_touchdown[{i}]"] for i in range(1, NUM_LINKS + 1)])
         discrete_state.get_mutable_vector(self._command).SetFromVector(np.array(command))
         return EventStatus.Succeeded()
 
@@ -108,7 +112,11 @@ class NmpcSystem(LeafSystem):
         output.SetFromVector(context.get_discrete_state(self._command).get_value()[:NUM_LINKS])
 
     def _calc_request(self, context, output: BasicVector) -> None:
-        output.SetFromVector(context.get_discrete_state(self._command).get_value()[NUM_LINKS:])
+        output.SetFromVector(
+            context.get_discrete_state(self._command).get_value()[NUM_LINKS:NUM_LINKS + 1])
+
+    def _calc_touchdown(self, context, output: BasicVector) -> None:
+        output.SetFromVector(context.get_discrete_state(self._command).get_value()[NUM_LINKS + 1:])
 
 
 @dataclass
@@ -152,6 +160,7 @@ def build_closed_loop(plant_parameters: dict | None = None,
     builder.Connect(sensor.GetOutputPort("reading"), nmpc.reading_port)
     builder.Connect(nmpc.GetOutputPort("joint_torques"), plant.joint_torques_port)
     builder.Connect(nmpc.GetOutputPort("lift_off_request"), plant.lift_off_request_port)
+    builder.Connect(nmpc.GetOutputPort("touchdown_torques"), plant.touchdown_torques_port)
     builder.Connect(torso.get_output_port(), plant.torso_torque_port)
     diagram = builder.Build()
     diagram.set_name("biped_closed_loop")

@@ -204,10 +204,10 @@ INPUT_PORTS = (
     Port("torso_torque_ext", "input", "Real", "N.m", 0.0, "external torque on the torso (+theta3)"),
     Port("lift_off_request", "input", "Boolean", "", False,
          "true at a macro step's start ends double support at once"),
-    *vector_ports("u_release", 5, "input", "N.m", "joint torque held from a touchdown that "
-                  "releases the rear foot to the step's end (the labels after it), if valid"),
-    Port("u_release_valid", "input", "Boolean", "", False,
-         "true: u_release replaces the relabelled held torque at a release in this step"),
+    *vector_ports("u_touchdown", 5, "input", "N.m", "joint torque held from a touchdown in the "
+                  "macro step to its end (the phase and labels after it), if valid"),
+    Port("u_touchdown_valid", "input", "Boolean", "", False,
+         "true: u_touchdown replaces the held torque at a touchdown in this step"),
 )
 
 OUTPUT_PORTS = (
@@ -404,7 +404,11 @@ class Plant(Component):
         return 0.0
 
     def _do_step(self, current_time: float, step_size: float) -> None:
-        for name in [f"u[{i}]" for i in range(1, 6)] + ["torso_torque_ext"]:
+        touchdown_valid = bool(self.inputs["u_touchdown_valid"])
+        names = [f"u[{i}]" for i in range(1, 6)] + ["torso_torque_ext"]
+        if touchdown_valid:
+            names += [f"u_touchdown[{i}]" for i in range(1, 6)]
+        for name in names:
             value = self.inputs[name]
             if (isinstance(value, bool) or not isinstance(value, (int, float))
                     or not math.isfinite(value)):
@@ -412,8 +416,8 @@ class Plant(Component):
                                      f'{value!r}')
         u = [float(self.inputs[f"u[{i}]"]) for i in range(1, 6)]
         request = bool(self.inputs["lift_off_request"])
-        release = ([float(self.inputs[f"u_release[{i}]"]) for i in range(1, 6)]
-                   if self.inputs["u_release_valid"] else None)
+        touchdown = ([float(self.inputs[f"u_touchdown[{i}]"]) for i in range(1, 6)]
+                     if touchdown_valid else None)
         external = float(self.inputs["torso_torque_ext"])
         t_end = current_time + step_size
         p = self.parameters
@@ -429,8 +433,11 @@ class Plant(Component):
         try:
             for k, (a, b) in enumerate(zip(cuts[:-1], cuts[1:])):
                 report = self.backend.advance(a, b - a, torques, external + self._push_torque(a),
-                                              request and k == 0, release)
-                torques = list(self.backend.state.torques)
+                                              request and k == 0, touchdown)
+                torques = list(self.backend.state.torques)  # u_touchdown from a touchdown
+                if not self.backend.state.fallen:
+                    summary["max_abs_torque_nm"] = max(summary["max_abs_torque_nm"],
+                                                       max(abs(v) for v in torques))
                 worst_margin = min(worst_margin, report.min_zmp_margin)
                 summary["min_com_vx"] = min(summary["min_com_vx"], report.min_com_vx)
                 if report.events:

@@ -132,7 +132,7 @@ class HandDerivedBackend:
         self.integration = integration or IntegrationSettings()
         self.foot_length = robot.foot_length_m
         ssp_rhs, dsp_rhs, ssp_sample, dsp_sample = _functions()
-        self._release_torques = None  # advance's release_torques, for a release in this step
+        self._touchdown_torques = None  # advance's touchdown_torques, for a touchdown in this step
         self._rhs = {SINGLE_SUPPORT: _Buffered(ssp_rhs), DOUBLE_SUPPORT: _Buffered(dsp_rhs)}
         self._sample = {SINGLE_SUPPORT: _Buffered(ssp_sample),
                         DOUBLE_SUPPORT: _Buffered(dsp_sample)}
@@ -173,9 +173,9 @@ class HandDerivedBackend:
             com_velocity=(float(vector[_V_COM]), float(vector[_V_COM + 1])))
 
     def advance(self, t0: float, h: float, u, external_torso_torque: float,
-                lift_off_request: bool, release_torques=None) -> StepReport:
+                lift_off_request: bool, touchdown_torques=None) -> StepReport:
         report = StepReport()
-        self._release_torques = release_torques
+        self._touchdown_torques = touchdown_torques
         t_end = float(t0) + float(h)
         s = self._state.evolve(time=float(t0))
         self._torso_torque = float(external_torso_torque)
@@ -429,16 +429,22 @@ class HandDerivedBackend:
                      step_count=s.step_count + (1 if counts else 0), stairs_ascended=ascended,
                      stairs_descended=descended, front_lift_x=None)
         if not outcome.released:
-            return s
+            return self._hold_touchdown_torques(s)
         s = self._lift_off(s, keep_torques=False)
-        if self._release_torques is not None:  # the controller's torque for after the release
-            s = s.evolve(torques=tuple(float(v) for v in self._release_torques))
+        s = self._hold_touchdown_torques(s)
         vx, vz = outcome.rear_velocity
         report.events.append(HybridEvent(
             s.time, "release_rear", f"the ground would pull the rear foot (P_z = "
             f"{rear[1]:.4g} N.s): released at ({vx:.4g}, {vz:.4g}) m/s; stance foot now at "
             f"x={s.stance_ankle[0]:.4f} m"))
         return s
+
+    def _hold_touchdown_torques(self, s: HybridState) -> HybridState:
+        """The controller's torque for after a touchdown in this step (the phase and labels after
+        it), if it sent one; else the torque held so far (relabelled at a release)."""
+        if self._touchdown_torques is None:
+            return s
+        return s.evolve(torques=tuple(float(v) for v in self._touchdown_torques))
 
     def _lift_off(self, s: HybridState, keep_torques: bool) -> HybridState:
         """End double support: relabel (the stance ankle moves to the old front ankle)."""

@@ -141,13 +141,13 @@ class HybridBackend(Protocol):
         """The present hybrid state (a frozen copy)."""
 
     def advance(self, t0: float, h: float, u, external_torso_torque: float,
-                lift_off_request: bool, release_torques=None) -> StepReport:
+                lift_off_request: bool, touchdown_torques=None) -> StepReport:
         """Integrate from t0 to t0 + h with the joint torques u (N m, held) and a torque on the
         torso (N m, a generalized force on theta3), handling every event inside, checking every
         assumption at every output point, and stopping at a fall (state held, `fallen` set).
         `lift_off_request` ends a double support at t0 (ignored in single support).
-        `release_torques` (N m, the labels after it, or None): held from a touchdown that releases
-        the rear foot instead of the relabelled u."""
+        `touchdown_torques` (N m, or None): held from a touchdown in this step to its end, in
+        the labels after it (relabelled at a release), instead of u (relabelled at a release)."""
 
     def snapshot(self) -> PlantSnapshot:
         """World-frame quantities at the present state with the torques in force."""

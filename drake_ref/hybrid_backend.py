@@ -159,7 +159,7 @@ class DrakeBackend:
             front_lift_x=mode.front_lift_x)
 
     def advance(self, t0: float, h: float, u, external_torso_torque: float,
-                lift_off_request: bool, release_torques=None) -> StepReport:
+                lift_off_request: bool, touchdown_torques=None) -> StepReport:
         report = StepReport()
         t_end = float(t0) + float(h)
         context = self.context
@@ -168,7 +168,7 @@ class DrakeBackend:
         if self.system.get_mode(context).fallen:
             context.SetTime(t_end)
             return report
-        self._fix_inputs(u, external_torso_torque, lift_off_request, release_torques)
+        self._fix_inputs(u, external_torso_torque, lift_off_request, touchdown_torques)
         self._report = report
         try:
             self._restart_integrator()
@@ -205,14 +205,14 @@ class DrakeBackend:
         integrator.set_target_accuracy(self.settings.target_accuracy)
 
     def _fix_inputs(self, u, torso_torque: float, lift_off_request: bool,
-                    release_torques=None) -> None:
+                    touchdown_torques=None) -> None:
         system, context = self.system, self.context
         system.joint_torques_port.FixValue(context, np.asarray(u, float).reshape(NUM_LINKS))
         system.torso_torque_port.FixValue(context, np.array([float(torso_torque)]))
         system.lift_off_request_port.FixValue(context, np.array([1.0 if lift_off_request else 0.0]))
-        release = (np.zeros(NUM_LINKS + 1) if release_torques is None
-                   else np.r_[1.0, np.asarray(release_torques, float).reshape(NUM_LINKS)])
-        system.release_torques_port.FixValue(context, release)
+        touchdown = (np.zeros(NUM_LINKS + 1) if touchdown_torques is None
+                     else np.r_[1.0, np.asarray(touchdown_torques, float).reshape(NUM_LINKS)])
+        system.touchdown_torques_port.FixValue(context, touchdown)
 
     def _sample(self):
         """The ContactSample and Evaluation at the present state (torques in force, last torso

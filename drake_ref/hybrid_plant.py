@@ -162,8 +162,9 @@ class _Working:
     mode: HybridMode
     torso_torque: float = 0.0
     new_events: list = field(default_factory=list)
-    #: held from a touchdown that releases the rear foot (the new labels), or None: relabelled
-    release_torques: tuple | None = None
+    #: held from a touchdown in this step (the labels after it), or None: the torques held so
+    #: far (relabelled at a release)
+    touchdown_torques: tuple | None = None
 
 
 class DrakeHybridBiped(LeafSystem):
@@ -211,9 +212,10 @@ class DrakeHybridBiped(LeafSystem):
         self.joint_torques_port = self.DeclareVectorInputPort("joint_torques", NUM_LINKS)
         self.torso_torque_port = self.DeclareVectorInputPort("torso_torque", 1)
         self.lift_off_request_port = self.DeclareVectorInputPort("lift_off_request", 1)
-        #: [valid (1.0) or not, then the 5 torques held from a touchdown that releases the rear
-        #: foot, in the labels after it]
-        self.release_torques_port = self.DeclareVectorInputPort("release_torques", NUM_LINKS + 1)
+        #: [valid (1.0) or not, then the 5 torques held from a touchdown in the step to its end,
+        #: in the labels after it]
+        self.touchdown_torques_port = self.DeclareVectorInputPort("touchdown_torques",
+                                                                  NUM_LINKS + 1)
 
         # -- outputs
         self.DeclareVectorOutputPort("state", 2 * NUM_LINKS, self._calc_state_output,
@@ -425,13 +427,13 @@ class DrakeHybridBiped(LeafSystem):
 
     def _read(self, context) -> _Working:
         x = context.get_continuous_state_vector().CopyToVector()
-        release = None  # the port may stay unconnected (then: the relabelled held torques)
-        if self.release_torques_port.HasValue(context):
-            value = self.release_torques_port.Eval(context)
-            release = tuple(float(v) for v in value[1:]) if value[0] > 0.5 else None
+        touchdown = None  # the port may stay unconnected (then: the torques held so far)
+        if self.touchdown_torques_port.HasValue(context):
+            value = self.touchdown_torques_port.Eval(context)
+            touchdown = tuple(float(v) for v in value[1:]) if value[0] > 0.5 else None
         return _Working(context.get_time(), x[:NUM_LINKS], x[NUM_LINKS:],
                         self.get_stance_ankle(context), self.get_mode(context),
-                        self._torso_torque(context), release_torques=release)
+                        self._torso_torque(context), touchdown_torques=touchdown)
 
     def _write(self, state, working: _Working) -> None:
         """Write a transformed hybrid state into the State of an unrestricted update."""
@@ -619,8 +621,9 @@ class DrakeHybridBiped(LeafSystem):
             stairs_descended=mode.stairs_descended + (1 if counts and new_z < old_z - 1e-9 else 0))
         if outcome.released:
             self.relabel(working, keep_torques=False)
-            if working.release_torques is not None:  # the controller's torque for after it
-                working.mode = replace(working.mode, torques=working.release_torques)
+        if working.touchdown_torques is not None:  # the controller's torque for after it
+            working.mode = replace(working.mode, torques=working.touchdown_torques)
+        if outcome.released:
             vx, vz = outcome.rear_velocity
             working.new_events.append(HybridEvent(
                 working.time, "release_rear", f"the ground would pull the rear foot: released at "

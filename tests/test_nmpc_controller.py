@@ -86,10 +86,32 @@ def test_short_closed_loop_keeps_every_cop_in_its_foot():
     assert all(math.isfinite(c["lyapunov_value"]) and c["lyapunov_value"] >= 0.0 for c in commands)
 
 
+def test_the_double_support_torque_is_held_from_each_touchdown():
+    """touchdown_torque (the default): near a touchdown the controller also sends the torque of
+    the double support after it, and the plant holds that torque from the touchdown to the step's
+    end (on the paper's map (4)); with touchdown_torque = false nothing is sent."""
+    plant, controller, loop = make_loop({"impact_model": "paper"})
+    held = []
+    for _ in range(60):  # 1.8 s: the first two touchdowns
+        sent = dict(controller.get_outputs())
+        phase = plant.get_outputs()["phase"]
+        _, out = loop.step()
+        assert not out["fallen"], out["fall_reason"]
+        if phase == 0 and out["phase"] == 1:  # a touchdown in this step
+            assert sent["u_touchdown_valid"]
+            held.append(np.array(plant.backend.state.torques))
+            np.testing.assert_allclose(held[-1], [sent[f"u_touchdown[{i}]"] for i in range(1, 6)],
+                                       atol=1e-12)
+    assert len(held) >= 2
+    plant, controller, loop = make_loop({"impact_model": "paper"},
+                                        {"touchdown_torque": False})
+    assert not any(c["u_touchdown_valid"] for c in loop.run(1.8))
+
+
 def test_the_leg_exchange_rule_walks_through_released_touchdowns_on_unilateral_contacts():
     """lift_off_rule = "at_impact" on the plant's unilateral contacts: each touchdown pulls the rear
     foot and releases it, the controller sends the new stance leg's torque for after it
-    (u_release), and the released foot does not come back down; the foothold is behind the
+    (u_touchdown), and the released foot does not come back down; the foothold is behind the
     capture point. With the default rule the same touchdown chatters (docs/campaign.md)."""
     plant, controller, loop = make_loop({"impact_model": "unilateral"},
                                         {"lift_off_rule": "at_impact"})
@@ -101,7 +123,7 @@ def test_the_leg_exchange_rule_walks_through_released_touchdowns_on_unilateral_c
     releases = [line for line in log if " release_rear: " in line]
     assert summary["steps"] >= 3 and len(releases) == summary["steps"]
     assert not any(" relanding_rear: " in line for line in log)
-    assert any(c["u_release_valid"] for c in commands)
+    assert any(c["u_touchdown_valid"] for c in commands)
     assert summary["zmp_inside_fraction"] == 1.0
 
 

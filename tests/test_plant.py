@@ -32,10 +32,10 @@ def test_port_table_has_the_contracted_names_types_and_units():
     inputs = {p.name: p for p in Plant.input_ports()}
     assert list(inputs) == ([f"u[{i}]" for i in range(1, 6)] + ["torso_torque_ext",
                                                                 "lift_off_request"]
-                            + [f"u_release[{i}]" for i in range(1, 6)] + ["u_release_valid"])
+                            + [f"u_touchdown[{i}]" for i in range(1, 6)] + ["u_touchdown_valid"])
     assert inputs["u[1]"].unit == "N.m" and inputs["u[1]"].start == 0.0
     assert inputs["torso_torque_ext"].start == 0.0 and inputs["lift_off_request"].start is False
-    assert inputs["u_release[1]"].unit == "N.m" and inputs["u_release_valid"].start is False
+    assert inputs["u_touchdown[1]"].unit == "N.m" and inputs["u_touchdown_valid"].start is False
     outputs = {p.name: p for p in Plant.output_ports()}
     assert outputs["phase"].type == "Integer" and outputs["fallen"].type == "Boolean"
     assert outputs["fall_reason"].type == "String" and outputs["theta[3]"].unit == "rad"

@@ -86,18 +86,45 @@ def test_a_touchdown_that_would_pull_the_rear_foot_releases_it_and_it_relands(ba
 
 @pytest.mark.parametrize("backend", ["hand", "drake"])
 def test_a_release_holds_the_controllers_torque_for_after_it(backend):
-    """u_release (valid) replaces the relabelled held torque at a release, on both backends."""
+    """u_touchdown (valid) replaces the relabelled held torque at a release, on both backends."""
     from biped_cosim.core.plant_backend import relabel_torques
     plant = make_plant(backend=backend, **PUSHED_WALK)
     release_u = (0.0, 11.0, -12.0, 13.0, -14.0)
-    plant.set_inputs({**{f"u_release[{i + 1}]": v for i, v in enumerate(release_u)},
-                      "u_release_valid": True})
+    plant.set_inputs({**{f"u_touchdown[{i + 1}]": v for i, v in enumerate(release_u)},
+                      "u_touchdown_valid": True})
     events = recording(plant)
     walk(plant, duration=1.08)      # the touchdown at 1.0707 s releases the rear foot
     kinds = [e.kind for e in events]
     after = kinds[kinds.index("release_rear") + 1:]
     expected = relabel_torques(release_u) if "relanding_rear" in after else release_u
     np.testing.assert_allclose(plant.backend.state.torques, expected, atol=1e-12)
+
+
+@pytest.mark.parametrize("backend", ["hand", "drake"])
+def test_a_pinned_touchdown_holds_the_controllers_torque_for_the_double_support(backend):
+    """Under the paper's map (4) u_touchdown (valid) is held from the touchdown in double support.
+    Without it the single-support torque goes on into the double support, and here it lifts the
+    front foot 4 ms after the touchdown; both backends."""
+    for valid in (True, False):
+        plant = make_plant(backend=backend, impact_model="paper", **PUSHED_WALK)
+        record = walk(plant, duration=1.05)  # the touchdown comes at 1.0707 s
+        state = plant.backend.state
+        v_plus, _ = MODEL.impact_map(np.array(state.theta), np.array(state.theta_dot))
+        # a double-support torque near the touchdown state: the rear foot carries half the weight
+        touchdown_u = dsp_torques(np.array(state.theta), v_plus,
+                                  rear_force=(0.0, 0.5 * MODEL.total_mass * 9.81))
+        set_torques(plant, record["u"][-1])
+        plant.set_inputs({**{f"u_touchdown[{i + 1}]": v for i, v in enumerate(touchdown_u)},
+                          "u_touchdown_valid": valid})
+        events = recording(plant)
+        plant.do_step(1.05, 0.03)
+        if valid:
+            assert [e.kind for e in events] == ["touchdown"]
+            assert plant.get_outputs()["phase"] == 1
+            np.testing.assert_allclose(plant.backend.state.torques, touchdown_u, atol=1e-12)
+        else:
+            assert [e.kind for e in events] == ["touchdown", "fall"]
+            assert "front foot would lift" in plant.summary()["fall_reason"]
 
 
 def test_the_released_rear_foot_leaves_upward_and_single_support_follows_on_the_new_foot():

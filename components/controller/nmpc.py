@@ -50,6 +50,12 @@ COM_VELOCITY_REFERENCE_MPS = 0.35
 #: ms: a solve slower than this counts as late: the shifted previous plan is applied and counted
 #: as a failure (a wall-clock fallback; no campaign solve comes near it)
 MAX_SOLVE_MS = 1000.0
+#: m: touchdown_torque: the torque for after a touchdown is solved while the swing heel is ahead of
+#: the stance ankle, below TOUCHDOWN_TORQUE_HEIGHT_M above its destination's height, and either the
+#: plan lands it before node 1 or it is below TOUCHDOWN_NEAR_M now (a foot falling faster than
+#: planned)
+TOUCHDOWN_TORQUE_HEIGHT_M = 0.05
+TOUCHDOWN_NEAR_M = 0.02
 
 
 @dataclass
@@ -61,9 +67,9 @@ class ControlOutput:
     cost: float
     lyapunov: float
     plan: dict = field(default_factory=dict)
-    #: lift_off_rule = "at_impact": the torque for after a touchdown that releases the rear foot
-    #: (the new labels), when one may come within the step
-    release_u: np.ndarray | None = None
+    #: touchdown_torque: the torque for after a touchdown within the step (the phase and labels
+    #: after it), when one may come
+    touchdown_u: np.ndarray | None = None
 
 
 class Nmpc:
@@ -243,9 +249,8 @@ class Nmpc:
         self.terrain.update(reading)
         if phase == SINGLE_SUPPORT:
             out = self._solve(SINGLE_SUPPORT, theta, theta_dot, reading, model_p)
-            if (st.lift_off_rule == "at_impact" and out.plan
-                    and self._near_touchdown(theta, out.plan["P"], 0.02)):
-                self._add_release_torque(out, theta, theta_dot, reading, model_p)
+            if st.touchdown_torque and out.plan and self._touchdown_in_step(out, theta):
+                self._add_touchdown_torque(out, theta, theta_dot, reading, model_p)
             mem["solve_ms"].append(out.solve_ms)
             return out
         out = self._solve(DOUBLE_SUPPORT, theta, theta_dot, reading, model_p)
@@ -273,24 +278,54 @@ class Nmpc:
         mem["solve_ms"].append(total_ms)
         return out
 
-    def _add_release_torque(self, out: ControlOutput, theta, theta_dot, reading, model_p) -> None:
-        """`out.release_u`: if a touchdown now would release the rear foot (map (4) would pull it),
-        the single-support torque of the new stance leg after it: the impact with the rear foot
-        free (BipedModel.released_impact_map), relabelled, and its OCP solved; the memory is kept
-        as it was (the plant's next state tells which way the step went)."""
+    def _add_touchdown_torque(self, out: ControlOutput, theta, theta_dot, reading,
+                              model_p) -> None:
+        """`out.touchdown_u`: the torque for after a touchdown within this step, solved at the
+        touchdown state (`_touchdown_state`): the double-support OCP after the pinned impact (4),
+        or, with lift_off_rule = "at_impact" where map (4) would pull the rear foot, the
+        single-support OCP of the released, relabelled state (the new stance leg). The memory is
+        kept as it was (the plant's next state tells which way the step went)."""
+        theta, theta_dot = self._touchdown_state(out, theta, theta_dot)
         v_plus, impulse = self.model.impact_map(theta, theta_dot)
-        if self.model.rear_impact_impulse(theta, theta_dot, v_plus, impulse)[1] >= 0.0:
-            return
-        released, _, _ = self.model.released_impact_map(theta, theta_dot)
-        new_theta, new_theta_dot = relabel(theta, released)
-        new_reading = self._reading_after_lift_off(theta, reading)
         saved = copy.deepcopy(self.memory)
-        after = self._solve(SINGLE_SUPPORT, new_theta, new_theta_dot, new_reading, model_p,
-                            swing_start_z=reading.stance_z, remember=False)
+        if (self.settings.lift_off_rule == "at_impact"
+                and self.model.rear_impact_impulse(theta, theta_dot, v_plus, impulse)[1] < 0.0):
+            released, _, _ = self.model.released_impact_map(theta, theta_dot)
+            new_theta, new_theta_dot = relabel(theta, released)
+            after = self._solve(SINGLE_SUPPORT, new_theta, new_theta_dot,
+                                self._reading_after_lift_off(theta, reading), model_p,
+                                swing_start_z=reading.stance_z, remember=False)
+        else:
+            after = self._solve(DOUBLE_SUPPORT, theta, v_plus, reading, model_p, remember=False)
         self.memory = saved
         out.solve_ms += after.solve_ms
         if after.status in (STATUS_OK, STATUS_NOT_CONVERGED) and after.plan:
-            out.release_u = after.u
+            out.touchdown_u = after.u
+
+    def _heel_heights(self, out: ControlOutput, theta) -> tuple[float, float]:
+        """The swing heel's height (m) above its destination's height now and at the plan's
+        node 1."""
+        dest_z = float(out.plan["P"][LAYOUT.slices["dest_z"]][0])
+        q = np.asarray(out.plan["q"])
+        return (float(self.model.points(theta)["ankle_swing"][1]) - dest_z,
+                float(self.model.points(q[:, 1])["ankle_swing"][1]) - dest_z)
+
+    def _touchdown_in_step(self, out: ControlOutput, theta) -> bool:
+        """A touchdown may come within this step (TOUCHDOWN_TORQUE_HEIGHT_M, TOUCHDOWN_NEAR_M)."""
+        if not self._near_touchdown(theta, out.plan["P"], TOUCHDOWN_TORQUE_HEIGHT_M):
+            return False
+        now, then = self._heel_heights(out, theta)
+        return then <= 0.0 or now < TOUCHDOWN_NEAR_M
+
+    def _touchdown_state(self, out: ControlOutput, theta, theta_dot):
+        """Where the plan's swing heel reaches its destination's height within this step: the
+        state linear between the measured one and the plan's node 1; else the measured state."""
+        q, v = np.asarray(out.plan["q"]), np.asarray(out.plan["v"])
+        now, then = self._heel_heights(out, theta)
+        if now > 0.0 >= then:
+            s = now / (now - then)
+            return (1 - s) * theta + s * q[:, 1], (1 - s) * theta_dot + s * v[:, 1]
+        return theta, theta_dot
 
     def _lift_off_now(self, out: ControlOutput, theta, theta_dot) -> bool:
         if not out.plan:
@@ -459,10 +494,10 @@ class Controller(Component):
         *vector_ports("u", 5, "output", "N.m", "joint torque"),
         Port("lift_off_request", "output", "Boolean", "", False,
              "true: end double support (lift the rear foot) at the end of this step"),
-        *vector_ports("u_release", 5, "output", "N.m", "torque for after a touchdown that releases "
-                      "the rear foot (the new labels; lift_off_rule = at_impact)"),
-        Port("u_release_valid", "output", "Boolean", "", False,
-             "true: u_release holds a torque for this step"),
+        *vector_ports("u_touchdown", 5, "output", "N.m", "torque for after a touchdown within "
+                      "this step (the phase and labels after it; touchdown_torque)"),
+        Port("u_touchdown_valid", "output", "Boolean", "", False,
+             "true: u_touchdown holds a torque for this step"),
         Port("solve_time_ms", "output", "Real", "ms", 0.0, "wall time of this step's solve"),
         Port("solver_status", "output", "Integer", "", 0,
              "0 ok, 1 not converged, 2 failed (fallback), 3 late (fallback)"),
@@ -505,10 +540,10 @@ class Controller(Component):
         for i in range(5):
             self.outputs[f"u[{i + 1}]"] = float(out.u[i])
         self.outputs["lift_off_request"] = bool(out.lift_off_request)
-        release = out.release_u if out.release_u is not None else np.zeros(5)
-        self.outputs["u_release_valid"] = out.release_u is not None
+        touchdown = out.touchdown_u if out.touchdown_u is not None else np.zeros(5)
+        self.outputs["u_touchdown_valid"] = out.touchdown_u is not None
         for i in range(5):
-            self.outputs[f"u_release[{i + 1}]"] = float(release[i])
+            self.outputs[f"u_touchdown[{i + 1}]"] = float(touchdown[i])
         self.outputs["solve_time_ms"] = float(out.solve_ms)
         self.outputs["solver_status"] = int(out.status)
         self.outputs["solver_failures"] = int(self.nmpc.failures)

@@ -37,7 +37,7 @@ TOUCHDOWN_FORCE_FRACTION = 0.05  # touchdown-compatibility rows: front normal fo
 
 @dataclass(frozen=True)
 class NmpcSettings:
-    """Every tunable of the NMPC (35). Units are in the field names' metadata and descriptions.
+    """Every tunable of the NMPC (36). Units are in the field names' metadata and descriptions.
 
     Four kinds: the paper's values; values the paper's rows need and the paper does not give;
     mechanisms that close a gap the paper leaves (one setting each, its "off" value the paper's;
@@ -134,9 +134,15 @@ class NmpcSettings:
         "rear_force rule and the capture point ahead of the front ankle), rear_force (the rear "
         "foot nearly unloaded, or the COM ahead of the front ankle), at_impact (for the plant's "
         "unilateral contacts: a touchdown that releases the rear foot ends it at once, a leg "
-        "exchange; the foothold behind the capture point and the new stance leg's torque for "
-        "after the release, u_release; a double support, as at the start, ends by capture_point), "
-        "never (the paper: no rule)")
+        "exchange; the foothold behind the capture point and, with touchdown_torque, the new "
+        "stance leg's torque for after the release; a double support, as at the start, ends by "
+        "capture_point), never (the paper: no rule)")
+    touchdown_torque: bool = parameter_field(
+        True, "", "near a touchdown (nmpc.TOUCHDOWN_TORQUE_HEIGHT_M) also solve the OCP of the "
+        "phase after it, at the state where the plan lands the foot, and send its first torque as "
+        "u_touchdown, which the plant holds from the touchdown to the step's end (the joint "
+        "controller switches at the contact event instead of holding a single-support torque into "
+        "the double support; docs/nmpc.md); false: the paper's zero-order hold over the 30 ms")
     # -- numerics -----------------------------------------------------------------------------
     solver: str = parameter_field("sqp", "", "sqp-rti (one Gauss-Newton SQP iteration per "
                                   "step, qpOASES), sqp (CasADi sqpmethod + qpOASES, Gauss-Newton "
