@@ -249,8 +249,9 @@ class Nmpc:
         self.terrain.update(reading)
         if phase == SINGLE_SUPPORT:
             out = self._solve(SINGLE_SUPPORT, theta, theta_dot, reading, model_p)
-            if st.touchdown_torque and out.plan and self._touchdown_in_step(out, theta):
-                self._add_touchdown_torque(out, theta, theta_dot, reading, model_p)
+            heights = self._touchdown_heights(out, theta) if st.touchdown_torque else None
+            if heights is not None:
+                self._add_touchdown_torque(out, theta, theta_dot, reading, model_p, heights)
             mem["solve_ms"].append(out.solve_ms)
             return out
         out = self._solve(DOUBLE_SUPPORT, theta, theta_dot, reading, model_p)
@@ -278,14 +279,14 @@ class Nmpc:
         mem["solve_ms"].append(total_ms)
         return out
 
-    def _add_touchdown_torque(self, out: ControlOutput, theta, theta_dot, reading,
-                              model_p) -> None:
+    def _add_touchdown_torque(self, out: ControlOutput, theta, theta_dot, reading, model_p,
+                              heights: tuple[float, float]) -> None:
         """`out.touchdown_u`: the torque for after a touchdown within this step, solved at the
         touchdown state (`_touchdown_state`): the double-support OCP after the pinned impact (4),
         or, with lift_off_rule = "at_impact" where map (4) would pull the rear foot, the
         single-support OCP of the released, relabelled state (the new stance leg). The memory is
         kept as it was (the plant's next state tells which way the step went)."""
-        theta, theta_dot = self._touchdown_state(out, theta, theta_dot)
+        theta, theta_dot = self._touchdown_state(out, theta, theta_dot, heights)
         v_plus, impulse = self.model.impact_map(theta, theta_dot)
         saved = copy.deepcopy(self.memory)
         if (self.settings.lift_off_rule == "at_impact"
@@ -302,26 +303,26 @@ class Nmpc:
         if after.status in (STATUS_OK, STATUS_NOT_CONVERGED) and after.plan:
             out.touchdown_u = after.u
 
-    def _heel_heights(self, out: ControlOutput, theta) -> tuple[float, float]:
-        """The swing heel's height (m) above its destination's height now and at the plan's
-        node 1."""
+    def _touchdown_heights(self, out: ControlOutput, theta) -> tuple[float, float] | None:
+        """If a touchdown may come within this step (TOUCHDOWN_TORQUE_HEIGHT_M, TOUCHDOWN_NEAR_M):
+        the swing heel's height (m) above its destination's height now and at the plan's node 1;
+        else None."""
+        if not out.plan:
+            return None
+        ankle = self.model.points(theta)["ankle_swing"]
         dest_z = float(out.plan["P"][LAYOUT.slices["dest_z"]][0])
-        q = np.asarray(out.plan["q"])
-        return (float(self.model.points(theta)["ankle_swing"][1]) - dest_z,
-                float(self.model.points(q[:, 1])["ankle_swing"][1]) - dest_z)
+        now = float(ankle[1]) - dest_z
+        if ankle[0] <= 0.0 or now >= TOUCHDOWN_TORQUE_HEIGHT_M:
+            return None
+        then = float(self.model.points(np.asarray(out.plan["q"])[:, 1])["ankle_swing"][1]) - dest_z
+        return (now, then) if then <= 0.0 or now < TOUCHDOWN_NEAR_M else None
 
-    def _touchdown_in_step(self, out: ControlOutput, theta) -> bool:
-        """A touchdown may come within this step (TOUCHDOWN_TORQUE_HEIGHT_M, TOUCHDOWN_NEAR_M)."""
-        if not self._near_touchdown(theta, out.plan["P"], TOUCHDOWN_TORQUE_HEIGHT_M):
-            return False
-        now, then = self._heel_heights(out, theta)
-        return then <= 0.0 or now < TOUCHDOWN_NEAR_M
-
-    def _touchdown_state(self, out: ControlOutput, theta, theta_dot):
-        """Where the plan's swing heel reaches its destination's height within this step: the
-        state linear between the measured one and the plan's node 1; else the measured state."""
+    def _touchdown_state(self, out: ControlOutput, theta, theta_dot, heights):
+        """Where the plan's swing heel reaches its destination's height within this step (heights:
+        now and at node 1): the state linear between the measured one and the plan's node 1; else
+        the measured state."""
         q, v = np.asarray(out.plan["q"]), np.asarray(out.plan["v"])
-        now, then = self._heel_heights(out, theta)
+        now, then = heights
         if now > 0.0 >= then:
             s = now / (now - then)
             return (1 - s) * theta + s * q[:, 1], (1 - s) * theta_dot + s * v[:, 1]
