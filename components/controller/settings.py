@@ -37,7 +37,7 @@ TOUCHDOWN_FORCE_FRACTION = 0.05  # touchdown-compatibility rows: front normal fo
 
 @dataclass(frozen=True)
 class NmpcSettings:
-    """Every tunable of the NMPC (36). Units are in the field names' metadata and descriptions.
+    """Every tunable of the NMPC (35). Units are in the field names' metadata and descriptions.
 
     Four kinds: the paper's values; values the paper's rows need and the paper does not give;
     mechanisms that close a gap the paper leaves (one setting each, its "off" value the paper's;
@@ -92,9 +92,11 @@ class NmpcSettings:
                                                   "ground force stays in this cone", 0.0)
     # -- mechanisms (docs/deviations.md, docs/nmpc.md) ----------------------------------------
     stepping_theta1_max_deg: float = parameter_field(
-        60.0, "deg", "upper limit of theta1 (stance shank) while stepping to another tread: "
+        75.0, "deg", "upper limit of theta1 (stance shank) while stepping to another tread: "
         "stepping down (the destination lower) Table 2's 30 deg cannot reach a 0.2 m lower tread "
-        "(the paper's own descending fixed point (59) has 57.6 deg); stepping up it caps the "
+        "(the paper's own descending fixed point (59) has 57.6 deg), and with 60 deg the stance "
+        "knee cannot lower the hip far enough to reach a 0.3 m lower tread before the COM passes "
+        "the stance toe (docs/nmpc.md 4); stepping up it caps the "
         "theta1 funnel (the measured theta1 plus nmpc.THETA1_FUNNEL_MARGIN_DEG: the shank lands "
         "on a higher tread leaning past 30 deg, and a violated limit is corrected violently by its "
         "L1 penalty; docs/nmpc.md); 30 is Table 2", 0.0, 90.0)
@@ -110,11 +112,6 @@ class NmpcSettings:
         0.03, "m", "the landing funnel (swing_geometry.landing_funnel): within this height above "
         "its destination tread the swing heel's horizontal speed shrinks with its height, so the "
         "foot comes down steeply (docs/nmpc.md); 0: off (the paper has no such row)", 0.0, 0.3)
-    swept_edge_zone: bool = parameter_field(
-        True, "", "the zone past the destination's near edge where the swing foot must be above "
-        "the tread (swing_geometry.landing_clearance) is widened by the foot's forward travel in "
-        "one interval, so no path through the edge hides between two nodes; false: the zone is "
-        "edge_margin_m wide (the paper's rows hold at the nodes only)")
     descending_swing_rules: bool = parameter_field(
         True, "", "the swing rules of a step down (docs/nmpc.md 4b): the halves of (12)-(13) "
         "switch at the destination's nose, (12) scales with a speed floor and fades before the "

@@ -179,8 +179,10 @@ class SwingGeometry:
                 height = 0.0 if i == 1 else self.settings.obstacle_clearance_m * logistic(
                     point[0], SWITCH_WIDTH_M)
                 rows.append(self.point_clearance(point, z, lo, hi, height))
+        # the edge zone is swept over one interval's forward travel: the rows hold at the nodes
+        # only, and two nodes on either side of a narrow zone would hide a path through the edge
         sweep = 0.0
-        if self.settings.swept_edge_zone and swing_velocity is not None:
+        if swing_velocity is not None:
             sweep = smooth_max(swing_velocity[0], 0.0, SMOOTHING_M) * self.settings.dt
         rows += self.landing_clearance(heel, toe, terrain["dest_z"], terrain["dest_lo"],
                                        terrain["dest_hi"], sweep)
