@@ -21,7 +21,8 @@ Strict success (issue 10): no fall, every centre of pressure inside its foot at 
 every tread reached (on flat ground: at least `MIN_FLAT_STEPS` steps), and the run completed.
 
 Families (`FAMILIES`; --family picks some, --count N keeps the first N of each family's list,
---quick a small preset):
+--skip N drops its first N items before that, --quick a small preset; `--family random --skip 20
+--count 20` is seeds 20-39, runs a screen was not tuned on):
 
 - random: 100 seeded staircases (rise 0.05-0.30 m, run 0.25-0.45 m, 5 up, a 1 m landing, 5 down)
   x 2 first-riser positions;
@@ -111,11 +112,16 @@ def _random(family: str, seed: int, x: float, extra: dict | None = None, pair=No
                     30.0, 5, 5, pair=f"seed{seed}@{x:g}" if pair else None)
 
 
-def family_scenarios(family: str, count: int | None = None, quick: bool = False) -> list[Scenario]:
-    """The scenarios of one family, in a fixed order (`count` keeps the first N items of the
-    family's list: staircases, positions, start times; `quick` a small preset)."""
+def family_scenarios(family: str, count: int | None = None, quick: bool = False,
+                     skip: int = 0) -> list[Scenario]:
+    """The scenarios of one family, in a fixed order (`skip` drops the first N items of the
+    family's list: staircases, positions, start times; `count` keeps the first N of the rest;
+    `quick` a small preset)."""
+    if skip < 0:
+        raise ValueError(f"skip must be >= 0, got {skip}")
+
     def first(items, n_quick):
-        items = list(items)
+        items = list(items)[skip:]
         n = count if count is not None else (n_quick if quick else len(items))
         return items[:n]
 
@@ -385,13 +391,13 @@ def _worker_failed(task, error: Exception) -> dict:
 
 def run_campaign(out_dir, families=FAMILIES, count: int | None = None, quick: bool = False,
                  jobs: int = 2, scheduler: str | None = None, overrides: dict | None = None,
-                 keep_results: bool = False, say=None) -> dict:
+                 keep_results: bool = False, say=None, skip: int = 0) -> dict:
     """Run the families' scenarios and write DIR/runs.jsonl, DIR/campaign.md, DIR/campaign.json."""
     say = say or (lambda text: None)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     overrides = dict(overrides or {})
-    scenarios = [s for f in families for s in family_scenarios(f, count, quick)]
+    scenarios = [s for f in families for s in family_scenarios(f, count, quick, skip=skip)]
     order = {s.run_id: i for i, s in enumerate(scenarios)}
     tasks = [(s, str(out), overrides, keep_results) for s in scenarios]
     started = time.perf_counter()
@@ -411,11 +417,13 @@ def run_campaign(out_dir, families=FAMILIES, count: int | None = None, quick: bo
               if any(r["family"] == f for r in records)]
     elapsed = time.perf_counter() - started
     header = (f"Campaign: {len(records)} runs, overrides {overrides or 'none'}, "
-              f"{'quick' if quick else 'full'}{f', count {count}' if count else ''}; "
+              f"{'quick' if quick else 'full'}{f', count {count}' if count else ''}"
+              f"{f', skip {skip}' if skip else ''}; "
               f"{elapsed:.0f} s wall"
               + (f"; INTERRUPTED ({signal_label(getattr(interrupted, 'signal_name', None))}) "
                  f"after {len(records)} of {len(tasks)} runs" if interrupted else ""))
-    document = {"overrides": overrides, "quick": quick, "count": count, "families": list(families),
+    document = {"overrides": overrides, "quick": quick, "count": count, "skip": skip,
+                "families": list(families),
                 "wall_time_s": elapsed, "tables": tables,
                 "runs": [{k: v for k, v in r.items() if k not in ("solve_ms", "traceback")}
                          for r in records]}
@@ -479,6 +487,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"run only this family (repeatable; {', '.join(FAMILIES)})")
     parser.add_argument("--count", type=int, metavar="N",
                         help="keep the first N items of each family (staircases, positions, times)")
+    parser.add_argument("--skip", type=int, default=0, metavar="N",
+                        help="drop the first N items of each family first (with --count: a "
+                             "held-out slice, e.g. --skip 20 --count 20 = random seeds 20-39)")
     parser.add_argument("--quick", action="store_true", help="a small preset of every family")
     parser.add_argument("--jobs", type=int, default=2, help="local worker processes (default 2)")
     parser.add_argument("--scheduler", metavar="ADDRESS",
@@ -501,6 +512,7 @@ def main(args) -> int:
     document = run_campaign(args.out, tuple(args.family or FAMILIES), args.count, args.quick,
                             args.jobs, args.scheduler, _parse_set(args.overrides),
                             args.keep_results, say=lambda text: print(text, file=sys.stderr,
-                                                                      flush=True))
+                                                                      flush=True),
+                            skip=args.skip)
     print(Path(args.out, "campaign.md").read_text())
     return 0 if all(r["status"] != "error" for r in document["runs"]) else 1

@@ -14,6 +14,12 @@ def test_the_families_have_the_issues_sizes_and_whole_macro_steps():
                      "push_sweep": 30, "torso": 6, "backends": 20}
     assert len(family_scenarios("random", count=3)) == 6          # 3 staircases x 2 positions
     assert len(family_scenarios("random", quick=True)) == 10
+    held_out = family_scenarios("random", count=2, skip=20)       # seeds 20, 21 x 2 positions
+    assert [s.name for s in held_out] == ["seed20@0.8", "seed20@1", "seed21@0.8", "seed21@1"]
+    assert len(family_scenarios("random", skip=99)) == 2
+    assert family_scenarios("everyday", skip=5) == []
+    with pytest.raises(ValueError, match="skip"):
+        family_scenarios("random", skip=-1)
     for family in campaign.FAMILIES:
         for scenario in family_scenarios(family):
             steps = scenario.stop_time / campaign.MACRO_STEP_S
@@ -132,7 +138,7 @@ def test_the_campaign_writes_every_run_as_it_comes_and_the_table(tmp_path, monke
 def test_local_processes_record_failing_runs_and_give_the_same_table_as_one_process(tmp_path,
                                                                                   monkeypatch):
     broken = [Scenario("random", f"broken{i}", "no_such_config.toml", {}, 0.3) for i in range(3)]
-    monkeypatch.setattr(campaign, "family_scenarios", lambda family, count, quick: broken)
+    monkeypatch.setattr(campaign, "family_scenarios", lambda family, count, quick, skip: broken)
     parallel = campaign.run_campaign(tmp_path / "parallel", ("random",), jobs=2)
     serial = campaign.run_campaign(tmp_path / "serial", ("random",), jobs=1)
     assert [r["name"] for r in parallel["runs"]] == ["broken0", "broken1", "broken2"]
