@@ -73,6 +73,7 @@ DOWN_RISES = (0.10, 0.15, 0.20, 0.25)
 
 
 MACRO_STEP_S = 0.03
+TOUCHDOWN_FALL_S = MACRO_STEP_S  # a fall this soon after a touchdown is in the touchdown's step
 
 
 def _whole_steps(stop_time: float) -> float:
@@ -179,6 +180,32 @@ def _columns(path: Path, names) -> dict[str, list[str]]:
     return values
 
 
+def touchdown_to_fall_s(event_log) -> float | None:
+    """Seconds from the last touchdown to the fall in a plant event log (summary.json's
+    `plant_event_log`, lines "t=T s KIND: detail"); None without a fall or a touchdown before it."""
+    touchdown = None
+    for line in event_log or ():
+        stamp, _, rest = line.partition(" s ")
+        kind = rest.split(":", 1)[0]
+        if kind == "touchdown":
+            touchdown = float(stamp.removeprefix("t="))
+        elif kind == "fall":
+            return None if touchdown is None else float(stamp.removeprefix("t=")) - touchdown
+    return None
+
+
+def fall_stage(scenario: Scenario, summary: dict) -> str:
+    """Where a walk fell: "up" (a tread up not reached), "down" (every tread up reached, a tread
+    down not), "after" (every tread reached), "flat" (a scenario without stairs)."""
+    if scenario.treads_up == 0 and scenario.treads_down == 0:
+        return "flat"
+    if int(summary.get("stairs_ascended", 0)) < scenario.treads_up:
+        return "up"
+    if int(summary.get("stairs_descended", 0)) < scenario.treads_down:
+        return "down"
+    return "after"
+
+
 def run_scenario(task) -> dict:
     """Run one scenario through the co-simulation master; never raises (errors are recorded)."""
     scenario, out_dir, extra_overrides, keep_results = task
@@ -209,7 +236,8 @@ def run_scenario(task) -> dict:
                       if summary.get("error") else None,
                       summary={k: v for k, v in summary.items()
                                if k not in ("components", "plant_event_log")},
-                      solve_ms=solves, phase_at_push=phase_at_push)
+                      solve_ms=solves, phase_at_push=phase_at_push,
+                      touchdown_to_fall_s=touchdown_to_fall_s(summary.get("plant_event_log")))
     except Exception as error:  # noqa: BLE001 - a failing run is recorded, never lost
         record.update(status="error", error=f"{type(error).__name__}: {error}",
                       traceback=traceback.format_exc(), summary={}, solve_ms=[],
@@ -308,6 +336,7 @@ def family_table(family: str, records: list[dict]) -> dict:
         "solves": len(solves),
         "wall_s_total": round(sum(r["wall_s"] for r in records), 1),
     }
+    table.update(_fall_timing(fell))
     if family in ("push", "push_sweep"):
         best: dict[str, float] = {}
         for r in records:
@@ -338,6 +367,20 @@ def family_table(family: str, records: list[dict]) -> dict:
         table["pairs"] = len(pairs)
         table["pair_outcomes"] = {k: {b: list(o) for b, o in v.items()} for k, v in pairs.items()}
     return table
+
+
+def _fall_timing(fell: list[dict]) -> dict:
+    """Where the falls happened (`fall_stage`) and how many came within TOUCHDOWN_FALL_S after a
+    touchdown (records written before that field existed count as unknown)."""
+    stages: dict[str, int] = {}
+    for r in fell:
+        stage = fall_stage(Scenario(**r["scenario"]), r["summary"])
+        stages[stage] = stages.get(stage, 0) + 1
+    delays = [r.get("touchdown_to_fall_s") for r in fell]
+    return {"fall_stages": stages,
+            "falls_in_a_touchdown_step": sum(1 for d in delays
+                                             if d is not None and d <= TOUCHDOWN_FALL_S + 1e-9),
+            "falls_touchdown_unknown": sum(1 for r in fell if "touchdown_to_fall_s" not in r)}
 
 
 def _fmt(value, spec):
@@ -372,6 +415,13 @@ def markdown(tables: list[dict], header: str = "") -> str:
         if "same_outcome" in t:
             extra.append(f"- {t['family']}: same outcome on hand and Drake plants: "
                          f"{t['same_outcome']}/{t['pairs']} staircases")
+        if t.get("fall_stages"):
+            stages = ", ".join(f"{k} {v}" for k, v in sorted(t["fall_stages"].items()))
+            known = t["falls"] - t["falls_touchdown_unknown"]
+            extra.append(f"- {t['family']}: falls by stage: {stages}; within "
+                         f"{1000 * TOUCHDOWN_FALL_S:.0f} ms after a touchdown: "
+                         f"{t['falls_in_a_touchdown_step']} of the {known} falls recorded with "
+                         f"their touchdown time")
         if t["criteria_failed"]:
             extra.append(f"- {t['family']}: runs failing each criterion: "
                          + ", ".join(f"{k} {v}" for k, v in sorted(t["criteria_failed"].items())))

@@ -144,3 +144,22 @@ def test_local_processes_record_failing_runs_and_give_the_same_table_as_one_proc
     assert [r["name"] for r in parallel["runs"]] == ["broken0", "broken1", "broken2"]
     reasons = serial["tables"][0]["fall_reasons"]
     assert parallel["tables"][0]["fall_reasons"] == reasons == {"error": 3}
+
+
+def test_fall_timing_reads_the_plant_event_log_and_the_treads():
+    log = ["t=1.3200 s lift_off_request: stance foot now at x=0.5641 m",
+           "t=1.8990 s touchdown: swing foot at x=0.5853 m on the tread at z=0.0000 m",
+           "t=1.9200 s lift_off_request: stance foot now at x=0.5853 m",
+           "t=1.9213 s fall: front foot would slip"]
+    assert campaign.touchdown_to_fall_s(log) == pytest.approx(0.0223)
+    assert campaign.touchdown_to_fall_s(log[:3]) is None          # no fall
+    assert campaign.touchdown_to_fall_s([log[0], log[3]]) is None  # no touchdown before it
+    stairs = family_scenarios("random", count=1)[0]                # 5 up, 5 down
+    assert campaign.fall_stage(stairs, summary(stairs_ascended=4, stairs_descended=0)) == "up"
+    assert campaign.fall_stage(stairs, summary(stairs_ascended=5, stairs_descended=2)) == "down"
+    assert campaign.fall_stage(stairs, summary()) == "after"
+    assert campaign.fall_stage(family_scenarios("push", count=1)[0], summary()) == "flat"
+    fell = [{"scenario": stairs.__dict__, "summary": summary(stairs_ascended=2), "fell": True,
+             "touchdown_to_fall_s": delay} for delay in (0.01, 0.5, None)]
+    timing = campaign._fall_timing(fell)
+    assert timing["fall_stages"] == {"up": 3} and timing["falls_in_a_touchdown_step"] == 1
