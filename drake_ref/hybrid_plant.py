@@ -621,13 +621,12 @@ class DrakeHybridBiped(LeafSystem):
             stairs_descended=mode.stairs_descended + (1 if counts and new_z < old_z - 1e-9 else 0))
         if outcome.released:
             self.relabel(working, keep_torques=False)
-        if working.touchdown_torques is not None:  # the controller's torque for after it
-            working.mode = replace(working.mode, torques=working.touchdown_torques)
-        if outcome.released:
             vx, vz = outcome.rear_velocity
             working.new_events.append(HybridEvent(
                 working.time, "release_rear", f"the ground would pull the rear foot: released at "
                 f"({vx:.4g}, {vz:.4g}) m/s; stance foot now at x={working.stance_ankle[0]:.4f} m"))
+        if working.touchdown_torques is not None:  # the controller's torque for after it
+            working.mode = replace(working.mode, torques=working.touchdown_torques)
 
     def unilateral_impact(self, theta, theta_dot_minus, released_foot: str = "rear foot"):
         """`resolve_impact` on Drake's maps: map (4) from the pinned plant's D and J (the paper's),
