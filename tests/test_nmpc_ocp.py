@@ -93,6 +93,30 @@ def test_cop_rows_are_positive_inside_the_foot_and_negative_outside(ssp):
     assert inside and outside  # both signs were seen
 
 
+def test_capture_point_row_holds_with_the_cop_behind_the_capture_point(ssp):
+    """capture_point_cop: the stage-0 row (x_cp Fz + u1) / weight >= 0 against the CoP and the
+    capture point x_COM + xdot_COM / omega computed from the model."""
+    P = flat_parameters()
+    row = ssp.block_rows("capture_point", 0)[0]
+    com = MODEL.points(MID_STANCE)["com"]
+    omega = np.sqrt(MODEL.parameters.gravity_mps2 / com[1])
+    capture_point = com[0] + MODEL.com_velocity(MID_STANCE, MID_STANCE_RATE)[0] / omega
+    seen = set()
+    for ankle_torque in np.linspace(0.0, -140.0, 29):  # CoP from the heel past the toe
+        acceleration = MODEL.ssp_acceleration(MID_STANCE, MID_STANCE_RATE,
+                                              [ankle_torque, 0.0, 0.0, 0.0, 0.0])
+        w = _with_first_acceleration(ssp, P, acceleration)
+        values = dict(zip(ssp.evaluate.name_out(), ssp.evaluate(w, P)))
+        cop = float(np.asarray(values["cop"]).ravel()[0])
+        holds = float(np.asarray(values["g"]).ravel()[row]) >= 0.0
+        assert holds == (cop <= capture_point + 1e-9), (cop, capture_point)
+        seen.add(holds)
+    assert seen == {True, False}
+    paper = PhaseOcp(NmpcSettings(capture_point_cop=False), SINGLE_SUPPORT)
+    with pytest.raises(KeyError):
+        paper.block_rows("capture_point")
+
+
 def test_shank_crossing_the_stair_nose_has_negative_clearance():
     geometry = SwingGeometry(SETTINGS, 0.2)
     corner = (0.30, 0.20)  # the nose of a 0.2 m riser 0.3 m ahead
@@ -214,7 +238,7 @@ def test_descending_swing_rule():
     """Descending (docs/nmpc.md 4b): the halves of (12)-(13) switch at the nose, not at the stance
     ankle; (12) scales with max(v_COM, swing_v_floor) (the paper's (12) pins the foot at v_COM = 0);
     its lower bound fades out before the far end of the lower tread's window. The terrain view
-    sets these only while the destination is lower, and not with descending_swing_rules off."""
+    sets these only while the destination is lower, and not with stair_swing_rules off."""
     settings = NmpcSettings()
     view = TerrainView(settings)
     reading = StairReading(0.0, 0.6, 0.6, 0.3, 0.4, 0.3, 0.35)
@@ -225,7 +249,7 @@ def test_descending_swing_rule():
     assert down["swing_v_floor"] == DESCENDING_SWING_SPEED_MPS > 0.0
     assert down["swing_room"] == DESCENDING_SWING_ROOM_M > 0.0
     assert level["x_switch"] == level["swing_v_floor"] == level["swing_room"] == 0.0
-    off = TerrainView(NmpcSettings(descending_swing_rules=False))
+    off = TerrainView(NmpcSettings(stair_swing_rules=False))
     off.update(reading)
     paper = off.parameters(reading, 0.6, 1.0, None, "ahead")
     assert paper["dest_z"] == pytest.approx(-0.2)
@@ -291,7 +315,7 @@ def test_descending_rear_corner_release_and_y0():
     """Descending (docs/nmpc.md 4b): once the swing leg is past the stance tread's rear up-step
     corner, (14) for it is dropped (it kept the swing ankle above the stance tread); after leaving a
     higher tread, y0 and H_m of (12)-(13) come from the stance tread once the heel is past its rear
-    edge. Both only while the destination is lower; descending_swing_rules = false keeps (14)
+    edge. Both only while the destination is lower; stair_swing_rules = false keeps (14)
     and the higher tread's y0."""
     from biped_cosim.components.controller.nmpc import Nmpc
     from biped_cosim.components.controller.terrain_view import NO_CORNER_Z
@@ -299,7 +323,7 @@ def test_descending_rear_corner_release_and_y0():
     landing = StairReading(0.0, 0.2, 0.2, 0.5, 0.0, 0.5, 0.4)  # on the landing, a lower tread ahead
     values = {}
     for flags in (True, False):
-        nmpc = Nmpc(NmpcSettings(jit=False, descending_swing_rules=flags))
+        nmpc = Nmpc(NmpcSettings(jit=False, stair_swing_rules=flags))
         nmpc.terrain.update(below)
         nmpc.memory.update(destination="ahead", destination_stance=0.0)
         P = nmpc.parameters(MID_STANCE, MID_STANCE_RATE, SINGLE_SUPPORT, landing,

@@ -1,5 +1,6 @@
 """The step-timing and landing mechanisms of the NMPC, at known states: the landing funnel, the
-swept edge zone and the capture-point lift-off rule."""
+swept edge zone, the whole sole over the edge, the step-up envelope, the capture-point lift-off
+rule and the rear foot's load in double support."""
 
 import casadi as ca
 import numpy as np
@@ -8,7 +9,7 @@ import pytest
 from biped_cosim.components.controller.lift_off import (LIFT_OFF_CAPTURE_MARGIN_M,
                                                        DoubleSupportState, lift_off_requested)
 from biped_cosim.components.controller.ocp import SwingGeometry
-from biped_cosim.components.controller.settings import NmpcSettings
+from biped_cosim.components.controller.settings import REAR_MIN_FORCE_FRACTION, NmpcSettings
 
 FUNNEL = NmpcSettings(landing_funnel_height_m=0.03)
 TREAD = {"dest_z": 0.2, "dest_lo": 0.3}  # a tread 0.2 m up, its riser 0.3 m ahead
@@ -43,13 +44,73 @@ def test_swept_edge_zone_catches_a_path_through_the_edge():
     st = NmpcSettings()
     geometry = SwingGeometry(st, 0.2)
     x_low, z = 0.30, 0.2
-    toe_x = x_low + st.edge_margin_m + 0.01  # just past the zone, below the tread's surface
-    heel, toe = ca.DM([toe_x - 0.2, z - 0.01]), ca.DM([toe_x, z - 0.01])
+    heel_x = x_low + st.edge_margin_m + 0.01  # just past the zone, below the tread's surface
+    heel, toe = ca.DM([heel_x, z - 0.01]), ca.DM([heel_x + 0.2, z - 0.01])
     plain = [float(r) for r in geometry.landing_clearance(heel, toe, z, x_low, 0.8)]
-    assert plain[1] > 0.0  # the toe row alone cannot tell it came through the edge
+    assert min(plain[:2]) > 0.0  # the rows alone cannot tell it came through the edge
     sweep = 1.5 * st.dt  # 1.5 m/s forward: 4.5 cm in one interval
     swept = [float(r) for r in geometry.landing_clearance(heel, toe, z, x_low, 0.8, sweep)]
-    assert swept[1] < 0.0
+    assert swept[0] < 0.0
+
+
+def test_landing_zone_holds_the_toe_until_the_heel_is_past_the_edge():
+    """The toe over the tread may come down to it only once the heel is past the near edge's
+    zone: with the heel 4 cm short of the riser the sole would rest on the edge."""
+    st = NmpcSettings()
+    geometry = SwingGeometry(st, 0.2)
+    x_low, z = 0.30, 0.2
+    rows = lambda heel_x, height: [float(r) for r in geometry.landing_clearance(
+        ca.DM([heel_x, z + height]), ca.DM([heel_x + 0.2, z + height]), z, x_low, 0.8)]
+    assert rows(x_low - 0.04, 0.005)[1] < 0.0  # heel short: the toe may not touch down
+    assert rows(x_low - 0.04, 0.02)[1] > 0.0  # 2 cm above the tread: clear
+    assert min(rows(x_low + st.edge_margin_m + 0.01, 0.005)) > 0.0  # heel past: it may land
+    assert rows(x_low - 0.3, -0.1)[1] > 0.0  # the whole foot behind the riser: no bound
+
+
+def test_step_up_envelope_opens_above_the_destination():
+    """stair_swing_rules: stepping up 0.2 m, (12) lets the foot move forward only once it is above
+    the destination tread; the paper's (12) opens above the stance tread."""
+    step_up = {"y_start": 0.0, "dest_z": 0.2, "h_apex": 0.36, "dest_lo": 0.3}
+    level = dict(step_up, dest_z=0.0, h_apex=0.16)
+
+    def horizontal(settings, ankle, terrain):  # (12)'s rows: [xdot >= low, xdot <= high]
+        geometry = SwingGeometry(settings, 0.2)
+        rows = geometry.velocity_envelopes(ca.DM(ankle), ca.DM([1.0, 0.5]), 0.3, terrain)
+        return np.array(rows).ravel()[:2]
+
+    rules, paper = NmpcSettings(), NmpcSettings(stair_swing_rules=False)
+    below = (-0.2, 0.1)  # above the stance tread, below the destination
+    assert horizontal(rules, below, step_up)[1] < 0.0  # 1 m/s forward is too fast there
+    assert horizontal(paper, below, step_up).min() > 0.0
+    assert horizontal(rules, (-0.2, 0.3), step_up).min() > 0.0  # above the destination: open
+    assert np.allclose(horizontal(rules, below, level), horizontal(paper, below, level))
+
+
+def test_double_support_keeps_the_rear_foot_loaded():
+    """The double-support OCP bounds the rear normal force below by REAR_MIN_FORCE_FRACTION of the
+    weight (its CoP -u1/Fz is undefined unloaded), and the torque projection restores that load
+    when a torque would take it off."""
+    from biped_cosim.core.biped_model import BipedModel
+    from biped_cosim.components.controller.ocp import DOUBLE_SUPPORT, PhaseOcp
+    from biped_cosim.components.controller.safety import TorqueProjection
+
+    assert 0.0 < REAR_MIN_FORCE_FRACTION < 0.03  # below the rear_force lift-off fraction
+    ocp = PhaseOcp(NmpcSettings(), DOUBLE_SUPPORT)
+    for name in ("normal_force", "normal_force_end"):
+        assert np.all(ocp.lbg[ocp.block_rows(name)] == REAR_MIN_FORCE_FRACTION)
+    model = BipedModel()
+    weight = model.total_mass * model.parameters.gravity_mps2
+    theta = np.array([0.2, 0.2, 0.0, -0.2, -0.2])  # both feet on flat ground, 0.41 m apart
+    rear_force = lambda u: float(model.stance_ground_force(
+        theta, np.zeros(5), *model.dsp_dynamics(theta, np.zeros(5), u))[1])
+    base = rear_force(np.zeros(5))
+    gradient = np.array([rear_force(np.eye(5)[i]) - base for i in range(5)])  # affine in u
+    unloading = (0.005 * weight - base) * gradient / gradient.dot(gradient)  # 0.5 % of the weight
+    assert rear_force(unloading) == pytest.approx(0.005 * weight, abs=1e-6)
+    projected, changed = TorqueProjection(NmpcSettings(), model).project(unloading, theta,
+                                                                         np.zeros(5), 1)
+    assert changed
+    assert rear_force(projected) >= REAR_MIN_FORCE_FRACTION * weight - 1e-6
 
 
 def double_support(com_x, com_vx, rear_force=0.0):

@@ -156,14 +156,14 @@ class Nmpc:
                        w_td=st.foothold_weight, lift_flag=0.0, td_enable=1.0)
         if phase == SINGLE_SUPPORT:
             terrain["lift_flag"] = self._lift_flag(theta, theta_dot, reading)
-        if (phase == SINGLE_SUPPORT and st.descending_swing_rules
+        if (phase == SINGLE_SUPPORT and st.stair_swing_rules
                 and terrain["dest_z"] < -1e-3 and terrain["corner1_z"] > NO_CORNER_Z + 1.0
                 and min(points["ankle_swing"][0], points["knee_swing"][0])
                 > terrain["corner1_x"] + st.edge_margin_m):
             # stepping down past the stance tread's rear corner: (14) for it would keep the swing
             # ankle above the stance tread (docs/nmpc.md 4b, the rear corner release)
             terrain["corner1_z"] = NO_CORNER_Z
-        if (phase == SINGLE_SUPPORT and st.descending_swing_rules and terrain["dest_z"] < -1e-3
+        if (phase == SINGLE_SUPPORT and st.stair_swing_rules and terrain["dest_z"] < -1e-3
                 and terrain["y_start"] > 1e-3
                 and points["ankle_swing"][0] > terrain["corner1_x"] + st.edge_margin_m):
             # stepping down from a higher tread, the heel past the stance tread's rear edge: the
@@ -425,8 +425,7 @@ class Nmpc:
             mem["lam"] = None
             if status not in (STATUS_FAILED, STATUS_LATE):
                 status = STATUS_FAILED
-        if st.torque_projection:
-            u = self._project(u, theta, theta_dot, phase, P)
+        u = self._project(u, theta, theta_dot, phase, P)
         u = np.clip(u, -st.torque_limit_nm, st.torque_limit_nm)
         mem["last_u"] = u.tolist()
         mem["phase"], mem["stance_x"] = phase, reading.stance_x

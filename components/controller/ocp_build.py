@@ -14,8 +14,9 @@ import numpy as np
 
 from biped_cosim.components.controller.ocp_layout import TERRAIN_NAMES, ConstraintBlock
 from biped_cosim.components.controller.settings import (
-    FRONT_FRICTION_COEFFICIENT, FRONT_MIN_FORCE_FRACTION, SMOOTHING_M, STANCE_MIN_FORCE_FRACTION,
-    SWITCH_WIDTH_M, TOUCHDOWN_FORCE_FRACTION, TOUCHDOWN_FRICTION_COEFFICIENT)
+    FRONT_FRICTION_COEFFICIENT, FRONT_MIN_FORCE_FRACTION, REAR_MIN_FORCE_FRACTION, SMOOTHING_M,
+    STANCE_MIN_FORCE_FRACTION, SWITCH_WIDTH_M, TOUCHDOWN_FORCE_FRACTION,
+    TOUCHDOWN_FRICTION_COEFFICIENT)
 from biped_cosim.components.controller.swing_geometry import logistic, smooth_max
 from biped_cosim.components.controller.touchdown import TOUCHDOWN_LAYOUT
 from biped_cosim.core import rbf
@@ -152,9 +153,12 @@ class OcpConstruction:
         self.stage("friction", ca.vertcat(mu * fz - fx, mu * fz + fx) / weight, 0.0, np.inf, k)
         if not self.double:
             self.stage("normal_force", fz / weight, STANCE_MIN_FORCE_FRACTION, np.inf, k)
+            if st.capture_point_cop:
+                self.capture_point_row(k, u, fz)
             cop = -u[0] / fz
             return u, cop - 0.5 * w_foot, cop
-        self.stage("normal_force", fz / weight, 0.0, np.inf, k)
+        # the rear foot stays loaded until it lifts off: its CoP -u1/Fz is defined only under a load
+        self.stage("normal_force", fz / weight, REAR_MIN_FORCE_FRACTION, np.inf, k)
         self.stage("front_normal_force", lam[1, k] / weight, FRONT_MIN_FORCE_FRACTION, np.inf, k)
         mu_f = FRONT_FRICTION_COEFFICIENT
         self.stage("front_friction", ca.vertcat(mu_f * lam[1, k] - lam[0, k],
@@ -166,6 +170,20 @@ class OcpConstruction:
         # load-weighted ZMP error of the rear foot (its CoP is undefined when unloaded)
         error = (-u[0] - 0.5 * w_foot * fz) / weight
         return u, error, -u[0] / ca.fmax(fz, 1e-3 * weight)
+
+    def capture_point_row(self, k: int, u, fz) -> None:
+        """capture_point_cop: the stance CoP -u1/Fz at or behind the capture point
+        x_COM + xdot_COM / omega, omega = sqrt(g / z_COM) (relative to the stance ankle): the
+        capture point then moves forward. Written (x_cp Fz + u1) / weight >= 0, softened by the
+        shaping slack rho of node max(k, 1): it cannot hold when the capture point is already
+        behind the heel's CoP limit."""
+        q, v, p = self.q[k], self.v[k], self.p
+        com = self.model.points(q, p)[:, 5]
+        com_vx = (self.model.com_jacobian(q, p) @ v)[0]
+        omega = ca.sqrt(p[PARAMETER_LAYOUT["gravity"]] / ca.fmax(com[1], 0.3))
+        capture_point = com[0] + com_vx / omega
+        self.add("capture_point", (capture_point * fz + u[0]) / self.weight
+                 + self.rho[max(k, 1) - 1], 0.0, np.inf, k, soft=True)
 
     def interval_end(self, k: int, u) -> None:
         """The plant holds u_k over the whole interval: the feet at its end as well. For k = 0 with
@@ -185,9 +203,8 @@ class OcpConstruction:
         self.stage("friction_end", ca.vertcat(mu * end_force[1] - end_force[0],
                                               mu * end_force[1] + end_force[0]) / weight,
                    0.0, np.inf, k, False)
-        if not self.double:
-            self.stage("normal_force_end", end_force[1] / weight, STANCE_MIN_FORCE_FRACTION,
-                       np.inf, k, False)
+        minimum = REAR_MIN_FORCE_FRACTION if self.double else STANCE_MIN_FORCE_FRACTION
+        self.stage("normal_force_end", end_force[1] / weight, minimum, np.inf, k, False)
 
     def interval_end_dynamics(self, u0):
         """The rows that make e the accelerations (and front force) at the end of stage 0 under

@@ -7,7 +7,8 @@ once. This module solves the small QP
 
     min ||u - u_nmpc||^2   s.t.   the OCP's rows at t = 0, linear in u
 
-(torque limits (8), the actuated foot's CoP inside it and its normal force, friction of every
+(torque limits (8), the actuated foot's CoP inside it and its normal force (in double support
+at least `REAR_MIN_FORCE_FRACTION` of the weight), friction of every
 foot in contact, the front foot's normal force in double support, the lifted foot not pressed
 into the ground, and, when the heel is about to touch down, the touchdown-compatibility rows of
 node 0) and applies its solution. It changes nothing when u_nmpc already satisfies them; it is no
@@ -22,8 +23,9 @@ import numpy as np
 
 from biped_cosim.core.biped_model import BipedModel
 from biped_cosim.components.controller.settings import (
-    FRONT_FRICTION_COEFFICIENT, FRONT_MIN_FORCE_FRACTION, STANCE_MIN_FORCE_FRACTION,
-    TOUCHDOWN_FORCE_FRACTION, TOUCHDOWN_FRICTION_COEFFICIENT, NmpcSettings)
+    FRONT_FRICTION_COEFFICIENT, FRONT_MIN_FORCE_FRACTION, REAR_MIN_FORCE_FRACTION,
+    STANCE_MIN_FORCE_FRACTION, TOUCHDOWN_FORCE_FRACTION, TOUCHDOWN_FRICTION_COEFFICIENT,
+    NmpcSettings)
 from biped_cosim.components.controller.solver import quiet_native_stdout
 from biped_cosim.components.controller.touchdown import TOUCHDOWN_LAYOUT
 
@@ -88,7 +90,7 @@ class TorqueProjection:
         ge(mu * fz_u - fx_u, mu * fz_0 - fx_0, 0.0)
         ge(mu * fz_u + fx_u, mu * fz_0 + fx_0, 0.0)
         if phase == 1:
-            ge(fz_u, fz_0, 0.0)
+            ge(fz_u, fz_0, REAR_MIN_FORCE_FRACTION * W)
             ge(lam_u[1], lam_0[1], FRONT_MIN_FORCE_FRACTION * W)
             mu_f = FRONT_FRICTION_COEFFICIENT
             ge(mu_f * lam_u[1] - lam_u[0], mu_f * lam_0[1] - lam_0[0], 0.0)

@@ -30,6 +30,7 @@ SMOOTHING_M = 0.005  # m: width of the smooth max / min that replace the IFs of 
 SWITCH_WIDTH_M = 0.02  # m: width of the logistic switches of (12)-(13) and the touchdown term
 STANCE_MIN_FORCE_FRACTION = 0.4  # single support: stance normal force / weight (CoP defined)
 FRONT_MIN_FORCE_FRACTION = 0.25  # double support: front normal force / weight (no lift, no slip)
+REAR_MIN_FORCE_FRACTION = 0.015  # double support: rear normal force / weight until the lift-off
 FRONT_FRICTION_COEFFICIENT = 0.5  # double support, front foot: its load is small after touchdown
 TOUCHDOWN_FRICTION_COEFFICIENT = 0.7  # touchdown-compatibility rows (the plant's is 0.8)
 TOUCHDOWN_FORCE_FRACTION = 0.05  # touchdown-compatibility rows: front normal force / weight
@@ -112,11 +113,19 @@ class NmpcSettings:
         0.03, "m", "the landing funnel (swing_geometry.landing_funnel): within this height above "
         "its destination tread the swing heel's horizontal speed shrinks with its height, so the "
         "foot comes down steeply (docs/nmpc.md); 0: off (the paper has no such row)", 0.0, 0.3)
-    descending_swing_rules: bool = parameter_field(
-        True, "", "the swing rules of a step down (docs/nmpc.md 4b): the halves of (12)-(13) "
-        "switch at the destination's nose, (12) scales with a speed floor and fades before the "
-        "lower tread's end, the stance tread's rear corner and the higher tread left stop "
-        "constraining the foot once it is past them; false: (12)-(13) as read for every step")
+    stair_swing_rules: bool = parameter_field(
+        True, "", "the swing rules of a step to a tread of another height (docs/nmpc.md 4b): "
+        "stepping down, the halves of (12)-(13) switch at the destination's nose, (12) scales with "
+        "a speed floor and fades before the lower tread's end, the stance tread's rear corner and "
+        "the higher tread left stop constraining the foot once it is past them; stepping up, (12) "
+        "opens only above the destination tread (its y0 is the destination's height in both "
+        "halves: the foot rises before it moves over the riser); false: (12)-(13) as read for "
+        "every step")
+    capture_point_cop: bool = parameter_field(
+        True, "", "single support: the stance foot's CoP stays behind the COM's capture point "
+        "x + xdot / omega (omega = sqrt(g / z_COM)), so the capture point moves forward and the "
+        "COM cannot stall over the stance foot (the robot never steps back; Pratt et al. 2006, "
+        "Englsberger et al. 2015); a shaping row (docs/nmpc.md 4f); false: no such row (the paper)")
     com_velocity_weight: float = parameter_field(
         1.0e4, "s^2/m^2", "progress term: weight of (v_COM,x - v_ref)^2 at every node, v_ref = "
         "nmpc.COM_VELOCITY_REFERENCE_MPS (Herdt et al. 2010); 0 is the paper's cost (docs/nmpc.md: "
@@ -149,9 +158,6 @@ class NmpcSettings:
         "mpc", "", "qpOASES's options for the SQP's QPs: mpc (close to its MPC preset, "
         "solver.FAST_QPOASES) or library (its defaults: the same first torques to 3e-10 N m in "
         "twice the solve time; docs/nmpc.md)")
-    torque_projection: bool = parameter_field(
-        True, "", "project the applied torque onto the OCP's own constraints at the measured state "
-        "(linear in it; safety.py) when the SQP stopped short of them")
     jit: bool = parameter_field(True, "", "compile the NLP's derivative functions to C (gcc -O1) "
                                 "once and cache them on disk (codegen.py); without a compiler they "
                                 "stay interpreted")

@@ -15,6 +15,7 @@ from biped_cosim.components.controller.settings import SMOOTHING_M, SWITCH_WIDTH
 LANDING_FREE_SPEED_MPS = 3.0  # bound on the heel's horizontal speed at the funnel's top
 LANDING_VELOCITY_RATIO = 0.3  # at touchdown |heel xdot| <= this times its descent speed
 LANDING_HEIGHT_M = 0.01  # the foot comes this close to its destination only over its window
+STEP_UP_M = 0.01  # m: a destination this much above y0 of the lift half is a step up
 
 
 def smooth_max(a, b, eps):
@@ -47,19 +48,29 @@ class SwingGeometry:
 
         y0 switches smoothly from the tread left to the destination tread at x_e = x_b. The ratio
         r = (y_e - y0)/(H_m - y0) is clipped smoothly to [0, 1] (the horizontal envelope stays
-        fully open above H_m instead of closing again); below y0 all are 0.
+        fully open above H_m instead of closing again); below y0 all are 0. With
+        `stair_swing_rules`, (12)'s factor uses y0 = the destination's height in both halves when
+        the destination is `STEP_UP_M` above the lift half's y0 (a step up: the foot rises above
+        the higher tread before it moves on).
         """
         switch = logistic(x_e - terrain.get("x_switch", 0.0), SWITCH_WIDTH_M)
         y0 = terrain["y_start"] + (terrain["dest_z"] - terrain["y_start"]) * switch
         ratio = (y_e - y0) / ca.fmax(terrain["h_apex"] - y0, 1e-3)
         low = smooth_max(ratio, 0.0, 0.05)
         s12 = ca.sin(0.5 * np.pi * smooth_min(low, 1.0, 0.05))
+        s12_horizontal = s12
+        if self.settings.stair_swing_rules:  # stepping up, (12) opens above the destination
+            y0_up = ca.if_else(terrain["dest_z"] > terrain["y_start"] + STEP_UP_M,
+                               terrain["dest_z"], y0)
+            ratio_up = (y_e - y0_up) / ca.fmax(terrain["h_apex"] - y0_up, 1e-3)
+            s12_horizontal = ca.sin(0.5 * np.pi * smooth_min(smooth_max(ratio_up, 0.0, 0.05),
+                                                             1.0, 0.05))
         # (13): the landing half uses the paper's sin (clipped at H_m); in the lift half the rise
         # requirement fades out just above H_m (zero at 1.25 H_m), so H_m is the swing's maximum
         # height instead of the foot being driven up to twice it
         fade = smooth_max(1.0 - smooth_max(low - 1.0, 0.0, 0.05) / 0.25, 0.0, 0.05)
         cap = y0 + 1.4 * (terrain["h_apex"] - y0) - y_e  # H_m is the swing's maximum height
-        return s12, s12 * fade, s12, switch, cap
+        return s12_horizontal, s12 * fade, s12, switch, cap
 
     def velocity_envelopes(self, swing_ankle, swing_velocity, com_vx, terrain):
         """(12) and (13) as rows >= 0: [xdot - b_min v s, b_max v s - xdot, lift, landing, and the
@@ -142,8 +153,9 @@ class SwingGeometry:
 
     def landing_clearance(self, heel, toe, z_tread, x_low, x_high, sweep=0.0):
         """Rows >= 0 that keep the landing on the destination tread: within `edge_margin_m` of its
-        near edge (riser or nose, at x_low) the heel and the toe must be `LANDING_HEIGHT_M` above
-        its surface (so the foot neither lands on the edge nor short of it), and the toe may come
+        near edge (riser or nose, at x_low) the heel, and the toe until the heel is past that zone,
+        must be `LANDING_HEIGHT_M` above its surface (so the foot neither lands on the edge nor
+        short of it, whole sole on the tread), and the toe may come
         that low only behind its far end (x_high) by the margin. Away from these zones the
         destination tread does not constrain the foot (the predicted foot may pass below its
         surface: that is the touchdown).
@@ -155,7 +167,9 @@ class SwingGeometry:
         eps, m, h = SMOOTHING_M, st.edge_margin_m, LANDING_HEIGHT_M
         rows = []
         for point in (heel, toe):
-            outside_edge = smooth_max(x_low - m - point[0], point[0] - x_low - m - sweep, eps)
+            # the zone ends once the HEEL is past it: a toe over the tread with the heel still
+            # short of the edge would set the sole down on the edge
+            outside_edge = smooth_max(x_low - m - point[0], heel[0] - x_low - m - sweep, eps)
             rows.append(smooth_max(point[1] - z_tread - h, outside_edge, eps))
         rows.append(smooth_max(toe[1] - z_tread - h, x_high - m - toe[0], eps))
         return rows

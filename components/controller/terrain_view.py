@@ -167,7 +167,7 @@ class TerrainView:
         # a funnel: if the hip is outside the band now, the band starts where it is
         low = min(low, hip_height - 0.005)
         high = max(high, hip_height + 0.005)
-        descending = dest[0] < -1e-3 and st.descending_swing_rules
+        descending = dest[0] < -1e-3 and st.stair_swing_rules
         values = {
             "dest_z": dest[0], "dest_lo": dest[1], "dest_hi": dest[2],
             "y_start": y_start, "h_apex": max(y_start, dest[0], 0.0) + st.swing_apex_m,
