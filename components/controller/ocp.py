@@ -61,6 +61,16 @@ class PhaseOcp:
     def _build(self):
         OcpConstruction(self).build()
 
+    def capture_point(self, q, v, p, com=None):
+        """x_COM + xdot_COM / omega, omega = sqrt(g / z_COM) (z at least 0.3 m), relative to the
+        stance ankle: the instantaneous capture point of the linear inverted pendulum (`com`: the
+        COM's position when the caller has it)."""
+        if com is None:
+            com = self.model.points(q, p)[:, 5]
+        com_vx = (self.model.com_jacobian(q, p) @ v)[0]
+        omega = ca.sqrt(p[PARAMETER_LAYOUT["gravity"]] / ca.fmax(com[1], 0.3))
+        return com[0] + com_vx / omega
+
     def foothold_error(self, q, v, p, terrain):
         """(how far the swing heel is ahead of its target x, its height above the destination
         tread).
@@ -69,10 +79,7 @@ class PhaseOcp:
         smoothly to the destination tread (whole foot on it)."""
         eps = SMOOTHING_M
         points = self.model.points(q, p)
-        com = points[:, 5]
-        com_v = self.model.com_jacobian(q, p) @ v
-        omega = ca.sqrt(p[PARAMETER_LAYOUT["gravity"]] / ca.fmax(com[1], 0.3))
-        target = com[0] + com_v[0] / omega + terrain["xi_offset"]
+        target = self.capture_point(q, v, p, points[:, 5]) + terrain["xi_offset"]
         low = terrain["dest_lo"] + 2 * self.settings.edge_margin_m
         high = terrain["dest_hi"] - self.foot_length - 2 * self.settings.edge_margin_m
         # a tread shorter than the foot plus both margins: the target is the tread's centre

@@ -177,11 +177,7 @@ class OcpConstruction:
         capture point then moves forward. Written (x_cp Fz + u1) / weight >= 0, softened by the
         shaping slack rho of node max(k, 1): it cannot hold when the capture point is already
         behind the heel's CoP limit."""
-        q, v, p = self.q[k], self.v[k], self.p
-        com = self.model.points(q, p)[:, 5]
-        com_vx = (self.model.com_jacobian(q, p) @ v)[0]
-        omega = ca.sqrt(p[PARAMETER_LAYOUT["gravity"]] / ca.fmax(com[1], 0.3))
-        capture_point = com[0] + com_vx / omega
+        capture_point = self.ocp.capture_point(self.q[k], self.v[k], self.p)
         self.add("capture_point", (capture_point * fz + u[0]) / self.weight
                  + self.rho[max(k, 1) - 1], 0.0, np.inf, k, soft=True)
 
