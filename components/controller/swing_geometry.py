@@ -42,6 +42,13 @@ class SwingGeometry:
         self.settings = settings
         self.foot_length = foot_length
 
+    @staticmethod
+    def _sine_factor(y_e, y0, h_apex):
+        """(r clipped below at 0, sin(pi/2 r) with r clipped to [0, 1]), r = (y_e - y0)/(H_m - y0):
+        the height factor of (12)-(13), smooth."""
+        low = smooth_max((y_e - y0) / ca.fmax(h_apex - y0, 1e-3), 0.0, 0.05)
+        return low, ca.sin(0.5 * np.pi * smooth_min(low, 1.0, 0.05))
+
     def envelope_height(self, y_e, x_e, terrain):
         """The sin(pi (y_e - y0) / (2 (H_m - y0))) factors of (12), (13)-lift and (13)-landing, and
         the switch between the halves.
@@ -55,16 +62,12 @@ class SwingGeometry:
         """
         switch = logistic(x_e - terrain.get("x_switch", 0.0), SWITCH_WIDTH_M)
         y0 = terrain["y_start"] + (terrain["dest_z"] - terrain["y_start"]) * switch
-        ratio = (y_e - y0) / ca.fmax(terrain["h_apex"] - y0, 1e-3)
-        low = smooth_max(ratio, 0.0, 0.05)
-        s12 = ca.sin(0.5 * np.pi * smooth_min(low, 1.0, 0.05))
+        low, s12 = self._sine_factor(y_e, y0, terrain["h_apex"])
         s12_horizontal = s12
         if self.settings.stair_swing_rules:  # stepping up, (12) opens above the destination
             y0_up = ca.if_else(terrain["dest_z"] > terrain["y_start"] + STEP_UP_M,
                                terrain["dest_z"], y0)
-            ratio_up = (y_e - y0_up) / ca.fmax(terrain["h_apex"] - y0_up, 1e-3)
-            s12_horizontal = ca.sin(0.5 * np.pi * smooth_min(smooth_max(ratio_up, 0.0, 0.05),
-                                                             1.0, 0.05))
+            s12_horizontal = self._sine_factor(y_e, y0_up, terrain["h_apex"])[1]
         # (13): the landing half uses the paper's sin (clipped at H_m); in the lift half the rise
         # requirement fades out just above H_m (zero at 1.25 H_m), so H_m is the swing's maximum
         # height instead of the foot being driven up to twice it
