@@ -12,7 +12,7 @@ from biped_cosim.core.biped_model import BipedModel
 from biped_cosim.components.controller.ocp import (DOUBLE_SUPPORT, LAYOUT, SINGLE_SUPPORT, PhaseOcp,
                                                    SwingGeometry)
 from biped_cosim.components.controller.touchdown import touchdown_maps
-from biped_cosim.components.controller.settings import NmpcSettings
+from biped_cosim.components.controller.settings import REAR_MIN_FORCE_FRACTION, NmpcSettings
 from biped_cosim.components.controller.solver import Ipopt, RealTimeIteration, SqpMethod
 from biped_cosim.components.controller.terrain_view import (
     DESCENDING_SWING_ROOM_M, DESCENDING_SWING_SPEED_MPS, HIP_FLOOR_M, StairReading, TerrainView)
@@ -88,9 +88,38 @@ def test_cop_rows_are_positive_inside_the_foot_and_negative_outside(ssp):
         margin = SETTINGS.cop_margin_m
         feasible = g[heel] <= 1e-12 and g[toe] >= -1e-12
         assert feasible == (margin - 1e-9 <= cop <= MODEL.foot_length - margin + 1e-9), cop
+        # the rows are in metres of CoP (divided by the foot's load): their distance to the limits
+        assert g[heel] == pytest.approx(margin - cop, abs=1e-9)
+        assert g[toe] == pytest.approx(MODEL.foot_length - margin - cop, abs=1e-9)
         inside |= feasible
         outside |= not feasible
     assert inside and outside  # both signs were seen
+
+
+def test_cop_rows_are_in_metres_of_cop_under_a_small_load_too():
+    """The rear foot's CoP row in double support, (u1 + (w - m) Fz) / max(Fz, the least rear load
+    REAR_MIN_FORCE_FRACTION x weight): in metres of CoP, so a CoP past the toe of a lightly loaded
+    foot is penalised as under a heavy load (divided by the weight, 1/100 as much at 1 %)."""
+    theta = np.array([0.2, 0.2, 0.0, -0.2, -0.2])  # both feet on flat ground, 0.41 m apart
+    dsp = PhaseOcp(SETTINGS, DOUBLE_SUPPORT)
+    P = flat_parameters(theta, np.zeros(5), DOUBLE_SUPPORT)
+    toe = dsp.block_rows("cop_toe", 0)[0]
+    weight = MODEL.total_mass * MODEL.parameters.gravity_mps2
+    rear_force = lambda u: float(MODEL.stance_ground_force(
+        theta, np.zeros(5), *MODEL.dsp_dynamics(theta, np.zeros(5), u))[1])
+    base = rear_force(np.zeros(5))
+    gradient = np.array([rear_force(np.eye(5)[i]) - base for i in range(5)])  # affine in u
+    for fraction in (0.005, 0.3):  # below and above the least rear load
+        u = (fraction * weight - base) * gradient / gradient.dot(gradient)
+        fz = rear_force(u)
+        assert fz == pytest.approx(fraction * weight, rel=1e-6)
+        w = dsp.initial_guess(theta, np.zeros(5), P, u_hold=u)
+        values = dict(zip(dsp.evaluate.name_out(), dsp.evaluate(w, P)))
+        u1 = float(np.asarray(values["u"])[0, 0])
+        assert u1 == pytest.approx(u[0], abs=1e-6)
+        scale = max(fz, REAR_MIN_FORCE_FRACTION * weight)
+        expected = (u1 + (MODEL.foot_length - SETTINGS.cop_margin_m) * fz) / scale
+        assert float(np.asarray(values["g"]).ravel()[toe]) == pytest.approx(expected, abs=1e-6)
 
 
 def test_capture_point_row_holds_with_the_cop_behind_the_capture_point(ssp):
@@ -276,6 +305,15 @@ def test_descending_swing_rule():
         faded = rows((heel, -0.1), (0.0, -0.5), 0.3, room)[0]
         assert pushed < 0.0
         assert (faded > kept * pushed) if kept < 0.9 else (faded < kept * pushed)
+    # ... and before the foothold target (to_target: how far it is ahead of the heel), so that a
+    # foot high above a much lower tread is not pushed on past it while it comes down
+    wide = {**floor, "swing_room": 0.1, "dest_hi": 50.0}
+    pushed = rows((0.40, -0.1), (0.0, -0.5), 0.3, wide)[0]
+    assert pushed < 0.0
+    target_row = lambda to_target: float(np.array(geometry.velocity_envelopes(
+        ca.DM((0.40, -0.1)), ca.DM((0.0, -0.5)), 0.3, {**terrain, **wide}, to_target))[0, 0])
+    assert target_row(0.3) == pytest.approx(pushed, rel=1e-3)  # the target far ahead: pushed
+    assert abs(target_row(-0.02)) < 0.05 * abs(pushed)  # past the target: no push
 
 
 def test_ascending_theta1_funnel():

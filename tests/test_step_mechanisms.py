@@ -132,3 +132,11 @@ def test_capture_point_lift_off_waits_for_the_capture_point():
     assert lift_off_requested(st, double_support(0.30 - 0.10, (0.10 + 0.05) * omega))
     # still loaded at the rear (and the COM behind the front ankle): no lift-off either way
     assert not lift_off_requested(st, double_support(0.2, 2.0, rear_force=300.0))
+    # stepping up (the front foot higher) the rear foot carries the COM up: the capture point
+    # alone decides, loaded or not
+    up = lambda com_vx: DoubleSupportState(rear_normal_force_n=300.0, weight_n=700.0,
+                                           com_x_m=0.2, front_ankle_x_m=0.30, com_vx_mps=com_vx,
+                                           com_height_m=0.8, front_ankle_z_m=0.2)
+    assert lift_off_requested(st, up((0.10 + 0.05) * omega))
+    assert not lift_off_requested(st, up((0.10 - 0.01) * omega))
+    assert not lift_off_requested(st.with_(lift_off_rule="rear_force"), up(2.0))

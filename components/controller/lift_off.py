@@ -14,7 +14,10 @@ Rules (`NmpcSettings.lift_off_rule`):
   motion, x + xdot / omega with omega = sqrt(g / z) of the COM above the front ankle) at least
   `LIFT_OFF_CAPTURE_MARGIN_M` ahead of the front ankle: on the front foot alone the ankle torque
   can only hold a capture point inside that foot (Pratt et al. 2006, Englsberger et al. 2015);
-  lifting off with it behind the front ankle stalls the robot there and it falls back (default);
+  lifting off with it behind the front ankle stalls the robot there and it falls back (default).
+  Stepping up (the front ankle `STEP_UP_FRONT_M` above the rear one) the capture point alone
+  decides: the rear leg carries the COM up and stays loaded, and waiting for it to unload left
+  the front shank leaning into the next riser (docs/nmpc.md 2);
 * ``at_impact``: for the plant's unilateral contacts, where a touchdown whose map (4) would pull
   the rear foot releases it: double support ends at that impact (a leg exchange, as in hybrid
   zero dynamics walking); the controller then places the foothold behind the capture point and
@@ -32,6 +35,7 @@ from biped_cosim.components.controller.settings import NmpcSettings
 LIFT_OFF_FORCE_FRACTION = 0.03  # rear normal force / weight below which the rear foot may lift
 LIFT_OFF_COM_OFFSET_M = 0.02  # m: the COM this far ahead of the front ankle also lifts off
 LIFT_OFF_CAPTURE_MARGIN_M = 0.03  # m: the capture point at least this far ahead of the front ankle
+STEP_UP_FRONT_M = 1e-3  # m: the front ankle this much above the rear one is a step up
 
 
 @dataclass(frozen=True)
@@ -43,6 +47,7 @@ class DoubleSupportState:
     com_vx_mps: float = 0.0  # the COM's horizontal velocity
     com_height_m: float = 1.0  # the COM's height above the front ankle
     gravity_mps2: float = 9.81
+    front_ankle_z_m: float = 0.0  # relative to the rear ankle
 
     @property
     def capture_point_x_m(self) -> float:
@@ -58,8 +63,11 @@ def lift_off_requested(settings: NmpcSettings, state: DoubleSupportState) -> boo
     if rule == "rear_force":
         return rear_force
     if rule in ("capture_point", "at_impact"):
-        return rear_force and (state.capture_point_x_m
-                               >= state.front_ankle_x_m + LIFT_OFF_CAPTURE_MARGIN_M)
+        # stepping up, the rear leg carries the COM up and stays loaded: the capture point decides
+        stepping_up = state.front_ankle_z_m > STEP_UP_FRONT_M
+        return (rear_force or stepping_up) and (state.capture_point_x_m
+                                                >= state.front_ankle_x_m
+                                                + LIFT_OFF_CAPTURE_MARGIN_M)
     if rule == "never":
         return False
     raise ValueError(f"unknown lift_off_rule {rule!r}")

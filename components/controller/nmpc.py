@@ -337,7 +337,7 @@ class Nmpc:
                                    float(points["com"][0]), float(points["ankle_swing"][0]),
                                    com_vx,
                                    float(points["com"][1] - points["ankle_swing"][1]),
-                                   self.robot.gravity_mps2)
+                                   self.robot.gravity_mps2, float(points["ankle_swing"][1]))
         return lift_off_requested(self.settings, state)
 
     def _reading_after_lift_off(self, theta, reading: StairReading) -> StairReading:

@@ -145,12 +145,10 @@ class OcpConstruction:
         self.torques.append(u)
         self.forces.append(force)
         self.stage("torque", u / st.torque_limit_nm, -1.0, 1.0, k)
-        margin = st.cop_margin_m
-        # CoP of the stance (rear) foot inside [x_b + m, x_b + w - m]:  x_cop = x_b - u1/Fz
-        self.stage("cop_heel", (u[0] + margin * fz) / weight, -np.inf, 0.0, k)
-        self.stage("cop_toe", (u[0] + (w_foot - margin) * fz) / weight, 0.0, np.inf, k)
+        self.cop_rows("cop", u[0], fz, k, None)
         mu = st.friction_coefficient
-        self.stage("friction", ca.vertcat(mu * fz - fx, mu * fz + fx) / weight, 0.0, np.inf, k)
+        self.stage("friction", ca.vertcat(mu * fz - fx, mu * fz + fx) / self.load_scale(fz),
+                   0.0, np.inf, k)
         if not self.double:
             self.stage("normal_force", fz / weight, STANCE_MIN_FORCE_FRACTION, np.inf, k)
             if st.capture_point_cop:
@@ -171,6 +169,24 @@ class OcpConstruction:
         error = (-u[0] - 0.5 * w_foot * fz) / weight
         return u, error, -u[0] / ca.fmax(fz, 1e-3 * weight)
 
+    def load_scale(self, fz):
+        """max(Fz, the rear foot's least load REAR_MIN_FORCE_FRACTION x weight) (N): the
+        actuated foot's CoP and friction rows are divided by its load, not by the weight, so that
+        a violation of the soft rows costs as much under a small load as under the whole weight
+        (divided by the weight, a CoP 4 cm past the toe of a foot carrying 1 % of it cost as
+        little as a 0.4 mm one under the whole weight; the same for a slip)."""
+        return ca.fmax(fz, REAR_MIN_FORCE_FRACTION * self.weight)
+
+    def cop_rows(self, name: str, u1, fz, k: int, hard, suffix: str = "") -> None:
+        """(7): the actuated foot's CoP x_b - u1/Fz inside [x_b + m, x_b + w - m], written
+        u1 + m Fz <= 0 <= u1 + (w - m) Fz, divided by the foot's load (`load_scale`): in metres
+        of CoP."""
+        margin, w_foot = self.st.cop_margin_m, self.w_foot
+        scale = self.load_scale(fz)
+        self.stage(f"{name}_heel{suffix}", (u1 + margin * fz) / scale, -np.inf, 0.0, k, hard)
+        self.stage(f"{name}_toe{suffix}", (u1 + (w_foot - margin) * fz) / scale, 0.0, np.inf, k,
+                   hard)
+
     def capture_point_row(self, k: int, u, fz) -> None:
         """capture_point_cop: the stance CoP -u1/Fz at or behind the capture point
         x_COM + xdot_COM / omega, omega = sqrt(g / z_COM) (relative to the stance ankle): the
@@ -185,20 +201,18 @@ class OcpConstruction:
         """The plant holds u_k over the whole interval: the feet at its end as well. For k = 0 with
         the end state's true accelerations under u_0 (auxiliary variables e); for the predicted
         stages with the interval's acceleration."""
-        st, weight, w_foot, p = self.st, self.weight, self.w_foot, self.p
+        st, weight, p = self.st, self.weight, self.p
         if k == 0:
             acc_end, lam_end = self.interval_end_dynamics(u)
         else:
             acc_end, lam_end = self.acc[:, k], self.lam[:, k]
         end_force = self.model.stance_ground_force(self.q[k + 1], self.v[k + 1], acc_end,
                                                    lam_end, p)
-        margin, mu = st.cop_margin_m, st.friction_coefficient
-        self.stage("cop_heel_end", (u[0] + margin * end_force[1]) / weight, -np.inf, 0.0, k, False)
-        self.stage("cop_toe_end", (u[0] + (w_foot - margin) * end_force[1]) / weight, 0.0, np.inf,
-                   k, False)
+        mu = st.friction_coefficient
+        self.cop_rows("cop", u[0], end_force[1], k, False, "_end")
         self.stage("friction_end", ca.vertcat(mu * end_force[1] - end_force[0],
-                                              mu * end_force[1] + end_force[0]) / weight,
-                   0.0, np.inf, k, False)
+                                              mu * end_force[1] + end_force[0])
+                   / self.load_scale(end_force[1]), 0.0, np.inf, k, False)
         minimum = REAR_MIN_FORCE_FRACTION if self.double else STANCE_MIN_FORCE_FRACTION
         self.stage("normal_force_end", end_force[1] / weight, minimum, np.inf, k, False)
 
@@ -298,8 +312,10 @@ class OcpConstruction:
         points = self.model.points(self.q[k], self.p)
         com_vx = (self.model.com_jacobian(self.q[k], self.p) @ self.v[k])[0]
         self.state_limits(k, points, com_vx)
-        self.swing_rows(k, points, com_vx, terrain)
-        self.progress_terms(k, points, com_vx, terrain)
+        foothold = None if self.double else self.ocp.foothold_error(self.q[k], self.v[k], self.p,
+                                                                      terrain)
+        self.swing_rows(k, points, com_vx, terrain, foothold)
+        self.progress_terms(k, points, com_vx, terrain, foothold)
 
     def state_limits(self, k: int, points, com_vx) -> None:
         """(7) and (10): the joint limits (NLP parameters; the torso's tightened by the margin),
@@ -313,7 +329,7 @@ class OcpConstruction:
         self.add("hip_band", ca.vertcat(hip[1] - par["hip_low"], par["hip_high"] - hip[1]) + rho,
                  0.0, np.inf, k, soft=True)
 
-    def swing_rows(self, k: int, points, com_vx, terrain: dict) -> None:
+    def swing_rows(self, k: int, points, com_vx, terrain: dict, foothold=None) -> None:
         """(12)-(13) the swing foot's velocity envelopes, (14)-(15) its clearances over the
         treads and corners (single support), and the stance shank behind the nose ahead."""
         sig, rho = self.sigma[k - 1], self.rho[k - 1]
@@ -322,7 +338,8 @@ class OcpConstruction:
             knee_swing, ankle_swing = points[:, 3], points[:, 4]
             swing_velocity = self.model.swing_ankle_jacobian(self.q[k], self.p) @ self.v[k]
             self.add("swing_envelope", geometry.velocity_envelopes(
-                ankle_swing, swing_velocity, com_vx, terrain) + rho, 0.0, np.inf, k, soft=True)
+                ankle_swing, swing_velocity, com_vx, terrain, -foothold[0]) + rho, 0.0, np.inf, k,
+                soft=True)
             self.add("swing_clearance", geometry.swing_clearances(
                 ankle_swing, knee_swing, terrain, swing_velocity) + sig, 0.0, np.inf, k,
                 soft=True)
@@ -334,7 +351,7 @@ class OcpConstruction:
             ca.DM.zeros(2), points[:, 0], terrain["corner2_x"], terrain["corner2_z"]) + sig,
             0.0, np.inf, k, soft=True)
 
-    def progress_terms(self, k: int, points, com_vx, terrain: dict) -> None:
+    def progress_terms(self, k: int, points, com_vx, terrain: dict, foothold=None) -> None:
         """The least-squares terms that make the robot walk (each weight a parameter, 0 = the
         paper): COM velocity reference, the foothold at the horizon's end, and the touchdown slack
         once the heel is past its target."""
@@ -342,7 +359,7 @@ class OcpConstruction:
         self.progress.append(ca.sqrt(par["w_v"]) * (com_vx - par["v_ref"]))
         if self.double:
             return
-        ahead, height = self.ocp.foothold_error(self.q[k], self.v[k], self.p, terrain)
+        ahead, height = foothold
         if k == self.N:  # the heel should be at (or ahead of) its target at the horizon's end
             self.progress.append(ca.sqrt(par["w_f"]) * smooth_max(-ahead, 0.0, SMOOTHING_M))
         # touchdown: t_k >= the heel's height above the destination once past the target

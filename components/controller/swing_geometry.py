@@ -75,9 +75,10 @@ class SwingGeometry:
         cap = y0 + 1.4 * (terrain["h_apex"] - y0) - y_e  # H_m is the swing's maximum height
         return s12_horizontal, s12 * fade, s12, switch, cap
 
-    def velocity_envelopes(self, swing_ankle, swing_velocity, com_vx, terrain):
+    def velocity_envelopes(self, swing_ankle, swing_velocity, com_vx, terrain, to_target=None):
         """(12) and (13) as rows >= 0: [xdot - b_min v s, b_max v s - xdot, lift, landing, and the
-        height cap y_e <= y0 + 1.4 (H_m - y0)].
+        height cap y_e <= y0 + 1.4 (H_m - y0)]. `to_target` (m): how far the foothold target is
+        ahead of the heel (descending, (12)'s push fades before it).
 
         (13) is read with the landing bound NEGATIVE (the paper's text: "during landing it should be
         negative"): behind the stance ankle ydot >= delta sin(pi|x_e - x_b|) s, ahead of it
@@ -96,8 +97,13 @@ class SwingGeometry:
         speed = com_vx + ca.sign(floor) * smooth_max(floor - com_vx, 0.0, 0.01)
         room = terrain.get("swing_room", 0.0)
         if "swing_room" in terrain:  # descending: no forward push past the lower tread's window
+            # nor past the foothold target (a foot still high above a much lower tread would be
+            # pushed on past it while it comes down, and land far ahead of the COM)
             window_end = terrain["dest_hi"] - self.foot_length - 2 * st.edge_margin_m
-            fade = smooth_min(smooth_max((window_end - x_e) / ca.fmax(room, 1e-3), 0.0, 0.05),
+            ahead = window_end - x_e
+            if to_target is not None:  # or before the foothold target, whichever comes first
+                ahead = smooth_min(ahead, to_target, SMOOTHING_M)
+            fade = smooth_min(smooth_max(ahead / ca.fmax(room, 1e-3), 0.0, 0.05),
                               1.0, 0.05)
             beta_min = beta_min * ca.if_else(room > 0.0, fade, 1.0)
         horizontal_low = xdot - beta_min * speed * s12
