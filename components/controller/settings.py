@@ -137,7 +137,8 @@ class NmpcSettings:
         "past the target; 0 is the paper's cost", 0.0)
     lift_off_rule: str = parameter_field(
         "capture_point", "", "when double support ends (lift_off.py): capture_point (the "
-        "rear_force rule and the capture point ahead of the front ankle), rear_force (the rear "
+        "rear_force rule and the capture point ahead of the front ankle; stepping up, the "
+        "capture point alone), rear_force (the rear "
         "foot nearly unloaded, or the COM ahead of the front ankle), at_impact (for the plant's "
         "unilateral contacts: a touchdown that releases the rear foot ends it at once, a leg "
         "exchange; the foothold behind the capture point and, with touchdown_torque, the new "
