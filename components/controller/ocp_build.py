@@ -145,10 +145,10 @@ class OcpConstruction:
         self.torques.append(u)
         self.forces.append(force)
         self.stage("torque", u / st.torque_limit_nm, -1.0, 1.0, k)
-        self.cop_rows("cop", u[0], fz, k, None)
+        scale = self.load_scale(fz)
+        self.cop_rows(u[0], fz, scale, k, None)
         mu = st.friction_coefficient
-        self.stage("friction", ca.vertcat(mu * fz - fx, mu * fz + fx) / self.load_scale(fz),
-                   0.0, np.inf, k)
+        self.stage("friction", ca.vertcat(mu * fz - fx, mu * fz + fx) / scale, 0.0, np.inf, k)
         if not self.double:
             self.stage("normal_force", fz / weight, STANCE_MIN_FORCE_FRACTION, np.inf, k)
             if st.capture_point_cop:
@@ -177,14 +177,13 @@ class OcpConstruction:
         little as a 0.4 mm one under the whole weight; the same for a slip)."""
         return ca.fmax(fz, REAR_MIN_FORCE_FRACTION * self.weight)
 
-    def cop_rows(self, name: str, u1, fz, k: int, hard, suffix: str = "") -> None:
+    def cop_rows(self, u1, fz, scale, k: int, hard, suffix: str = "") -> None:
         """(7): the actuated foot's CoP x_b - u1/Fz inside [x_b + m, x_b + w - m], written
-        u1 + m Fz <= 0 <= u1 + (w - m) Fz, divided by the foot's load (`load_scale`): in metres
-        of CoP."""
+        u1 + m Fz <= 0 <= u1 + (w - m) Fz, divided by `scale` = load_scale(Fz): in metres of
+        CoP."""
         margin, w_foot = self.st.cop_margin_m, self.w_foot
-        scale = self.load_scale(fz)
-        self.stage(f"{name}_heel{suffix}", (u1 + margin * fz) / scale, -np.inf, 0.0, k, hard)
-        self.stage(f"{name}_toe{suffix}", (u1 + (w_foot - margin) * fz) / scale, 0.0, np.inf, k,
+        self.stage(f"cop_heel{suffix}", (u1 + margin * fz) / scale, -np.inf, 0.0, k, hard)
+        self.stage(f"cop_toe{suffix}", (u1 + (w_foot - margin) * fz) / scale, 0.0, np.inf, k,
                    hard)
 
     def capture_point_row(self, k: int, u, fz) -> None:
@@ -208,11 +207,11 @@ class OcpConstruction:
             acc_end, lam_end = self.acc[:, k], self.lam[:, k]
         end_force = self.model.stance_ground_force(self.q[k + 1], self.v[k + 1], acc_end,
                                                    lam_end, p)
-        mu = st.friction_coefficient
-        self.cop_rows("cop", u[0], end_force[1], k, False, "_end")
+        mu, scale = st.friction_coefficient, self.load_scale(end_force[1])
+        self.cop_rows(u[0], end_force[1], scale, k, False, "_end")
         self.stage("friction_end", ca.vertcat(mu * end_force[1] - end_force[0],
-                                              mu * end_force[1] + end_force[0])
-                   / self.load_scale(end_force[1]), 0.0, np.inf, k, False)
+                                              mu * end_force[1] + end_force[0]) / scale,
+                   0.0, np.inf, k, False)
         minimum = REAR_MIN_FORCE_FRACTION if self.double else STANCE_MIN_FORCE_FRACTION
         self.stage("normal_force_end", end_force[1] / weight, minimum, np.inf, k, False)
 
