@@ -103,13 +103,17 @@ def test_port_table():
 
 
 def test_the_shipped_offline_data_is_what_its_command_makes(tmp_path):
-    """components/data/identifier_offline.npz equals a fresh run of the documented command."""
+    """components/data/identifier_offline.npz equals a fresh run of the documented command, to
+    the rounding of the machine: the same command differs by at most 2e-11 (inputs up to 83,
+    targets up to 12) on a CPU with AVX-512 against the one that made the file; any change of
+    the command's data (seed, noise, walker) moves the samples by far more."""
     from biped_cosim.app.identifier_data import main
 
     assert main(["--out", str(tmp_path / "data.npz")]) == 0
     with np.load(tmp_path / "data.npz") as fresh, np.load(SHIPPED_OFFLINE_DATA) as shipped:
-        assert np.array_equal(fresh["inputs"], shipped["inputs"])
-        assert np.array_equal(fresh["targets"], shipped["targets"])
+        for name in ("inputs", "targets"):
+            assert fresh[name].shape == shipped[name].shape
+            np.testing.assert_allclose(fresh[name], shipped[name], rtol=1e-9, atol=1e-9)
 
 
 def test_a_bad_offline_data_file_is_named(tmp_path):
