@@ -328,9 +328,10 @@ class OcpConstruction:
         self.add("hip_band", ca.vertcat(hip[1] - par["hip_low"], par["hip_high"] - hip[1]) + rho,
                  0.0, np.inf, k, soft=True)
 
-    def swing_rows(self, k: int, points, com_vx, terrain: dict, foothold=None) -> None:
+    def swing_rows(self, k: int, points, com_vx, terrain: dict, foothold) -> None:
         """(12)-(13) the swing foot's velocity envelopes, (14)-(15) its clearances over the
-        treads and corners (single support), and the stance shank behind the nose ahead."""
+        treads and corners (single support), and the stance shank behind the nose ahead.
+        `foothold`: foothold_error at node k (single support; None in double support)."""
         sig, rho = self.sigma[k - 1], self.rho[k - 1]
         geometry = self.ocp.geometry
         if not self.double:
@@ -350,10 +351,10 @@ class OcpConstruction:
             ca.DM.zeros(2), points[:, 0], terrain["corner2_x"], terrain["corner2_z"]) + sig,
             0.0, np.inf, k, soft=True)
 
-    def progress_terms(self, k: int, points, com_vx, terrain: dict, foothold=None) -> None:
+    def progress_terms(self, k: int, points, com_vx, terrain: dict, foothold) -> None:
         """The least-squares terms that make the robot walk (each weight a parameter, 0 = the
         paper): COM velocity reference, the foothold at the horizon's end, and the touchdown slack
-        once the heel is past its target."""
+        once the heel is past its target (`foothold`: as in swing_rows)."""
         par = self.par
         self.progress.append(ca.sqrt(par["w_v"]) * (com_vx - par["v_ref"]))
         if self.double:
