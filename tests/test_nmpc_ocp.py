@@ -383,3 +383,21 @@ def test_descending_rear_corner_release_and_y0():
     assert values[False]["y_start"] == pytest.approx(0.2)
     assert values[True]["y_start"] == 0.0
     assert values[True]["h_apex"] == pytest.approx(NmpcSettings().swing_apex_m)
+
+
+@pytest.mark.parametrize("phase", [SINGLE_SUPPORT, DOUBLE_SUPPORT])
+def test_the_torso_bound_has_its_own_slack(phase):
+    """(10)'s torso rows are softened by their own L1 slack tau_k, the other joints' by the node's
+    sigma_k: a joint that starts outside its limit (sigma_k > 0) leaves the torso's bound intact."""
+    ocp = PhaseOcp(SETTINGS, phase)
+    sigma, tau = ocp.index["sigma"], ocp.index["tau"]
+    for name in ("joint_low", "joint_high"):
+        for k in range(1, SETTINGS.Np + 1):
+            rows = ocp.block_rows(name, k)
+            sparsity = ca.jacobian(ocp.g[rows.tolist()], ocp.w).sparsity()
+            torso_only = [sparsity.has_nz(i, tau[0] + k - 1) for i in range(5)]
+            assert torso_only == [False, False, True, False, False]
+            others = [sparsity.has_nz(i, sigma[0] + k - 1) for i in range(5)]
+            assert others == [True, True, False, True, True]
+
+

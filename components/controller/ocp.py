@@ -104,7 +104,7 @@ class PhaseOcp:
         if "lam" in self.index:
             lo, hi = self.index["lam"]
             out["lam"] = w[lo:hi].reshape(N, 2).T
-        for name in ("s", "sigma", "t", "c", "e", "rho"):
+        for name in ("s", "sigma", "t", "c", "e", "rho", "tau"):
             lo, hi = self.index[name]
             out[name] = w[lo:hi]
         return out
@@ -121,8 +121,9 @@ class PhaseOcp:
         c = np.zeros(size) if c is None else np.asarray(c, float).ravel()
         size = self.index["e"][1] - self.index["e"][0]
         e = np.zeros(size) if e is None else np.asarray(e, float).ravel()
-        rho = np.zeros(self.settings.Np)
-        parts += [np.asarray(s, float).ravel(), np.asarray(sigma, float).ravel(), t, c, e, rho]
+        rho = tau = np.zeros(self.settings.Np)
+        parts += [np.asarray(s, float).ravel(), np.asarray(sigma, float).ravel(), t, c, e, rho,
+                  tau]
         return np.concatenate(parts)
 
     @cached_property

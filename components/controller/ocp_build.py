@@ -79,7 +79,8 @@ class OcpConstruction:
 
     # -- variables and states -------------------------------------------------------------------
     def variables(self) -> None:
-        """w = [a (5 N), lambda (2 N, double support), s (N), sigma (N), t, c, e, rho (N)]."""
+        """w = [a (5 N), lambda (2 N, double support), s (N), sigma (N), t, c, e, rho (N),
+        tau (N)]."""
         N, double = self.N, self.double
         self.acc = ca.SX.sym("a", 5, N)
         self.lam = ca.SX.sym("lam", 2, N) if double else ca.SX.zeros(2, N)
@@ -88,6 +89,9 @@ class OcpConstruction:
         # limits), rho for the shaping rows ((12)-(13), the hip band, (9)), 10x cheaper to violate
         self.sigma = ca.SX.sym("sigma", N)
         self.rho = ca.SX.sym("rho", N)
+        # the torso's bound (10) has its own L1 slack: with one slack per node, a row that cannot
+        # hold (a joint starting outside its limit) would let the torso break its bound for free
+        self.tau = ca.SX.sym("tau", N)
         self.slack_td = ca.SX.sym("t", 0 if double else N)
         # touchdown compatibility (single support): the L1 slack of the node-0 touchdown rows
         self.compat = ca.SX.sym("c", 0 if double else 1)
@@ -96,7 +100,8 @@ class OcpConstruction:
         blocks = [self.acc.reshape((-1, 1))]
         if double:
             blocks.append(self.lam.reshape((-1, 1)))
-        blocks += [self.slack_zmp, self.sigma, self.slack_td, self.compat, self.end0, self.rho]
+        blocks += [self.slack_zmp, self.sigma, self.slack_td, self.compat, self.end0, self.rho,
+                   self.tau]
         self.w = ca.vertcat(*blocks)
         index = {"a": (0, 5 * N)}
         offset = 5 * N
@@ -104,7 +109,8 @@ class OcpConstruction:
             index["lam"] = (offset, offset + 2 * N)
             offset += 2 * N
         for name, size in (("s", N), ("sigma", N), ("t", self.slack_td.numel()),
-                           ("c", self.compat.numel()), ("e", self.end0.numel()), ("rho", N)):
+                           ("c", self.compat.numel()), ("e", self.end0.numel()), ("rho", N),
+                           ("tau", N)):
             index[name] = (offset, offset + size)
             offset += size
         self.index, self.nw = index, offset
@@ -321,8 +327,9 @@ class OcpConstruction:
         (9) the COM's forward velocity, (11) the hip band; softened by sigma_k and rho_k."""
         st, par, q = self.st, self.par, self.q
         sig, rho = self.sigma[k - 1], self.rho[k - 1]
-        self.add("joint_low", q[k] - self.theta_low + sig, 0.0, np.inf, k, soft=True)
-        self.add("joint_high", self.theta_high - q[k] + sig, 0.0, np.inf, k, soft=True)
+        slack = ca.vertcat(sig, sig, self.tau[k - 1], sig, sig)  # the torso's own
+        self.add("joint_low", q[k] - self.theta_low + slack, 0.0, np.inf, k, soft=True)
+        self.add("joint_high", self.theta_high - q[k] + slack, 0.0, np.inf, k, soft=True)
         self.add("com_vx", com_vx - st.com_velocity_min_mps + rho, 0.0, np.inf, k, soft=True)
         hip = points[:, 1]
         self.add("hip_band", ca.vertcat(hip[1] - par["hip_low"], par["hip_high"] - hip[1]) + rho,
@@ -371,7 +378,8 @@ class OcpConstruction:
         self.residuals.append(ca.vertcat(*self.progress))
         self.residual = ca.vertcat(*self.residuals)
         objective = (ca.sumsqr(self.residual) + ca.sum1(ca.vertcat(*self.exp_terms))
-                     + SOFT_WEIGHT * ca.sum1(self.sigma) + 0.1 * SOFT_WEIGHT * ca.sum1(self.rho))
+                     + SOFT_WEIGHT * ca.sum1(self.sigma) + 0.1 * SOFT_WEIGHT * ca.sum1(self.rho)
+                     + SOFT_WEIGHT * ca.sum1(self.tau))
         if not self.double:
             objective += (self.par["w_td"] * ca.sum1(self.slack_td)
                           + 10 * SOFT_WEIGHT * self.compat[0])
@@ -380,7 +388,7 @@ class OcpConstruction:
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
         lbw = np.full(self.nw, -np.inf)
         ubw = np.full(self.nw, np.inf)
-        for name in ("s", "sigma", "t", "c", "rho"):
+        for name in ("s", "sigma", "t", "c", "rho", "tau"):
             lbw[self.index[name][0]:self.index[name][1]] = 0.0
         # accelerations: a generous box keeps the QPs bounded (rad/s^2)
         lbw[:5 * self.N] = -200.0
@@ -439,7 +447,8 @@ class OcpConstruction:
             "evaluate", [w, P],
             [torques, q, v, ca.horzcat(*self.forces), self.lam, ca.vertcat(*self.cops),
              zmp_errors, objective, ca.sum1(normalised), torque_cost,
-             ca.sum1(self.sigma) + ca.sum1(self.compat) + ca.sum1(self.rho), gvec],
+             ca.sum1(self.sigma) + ca.sum1(self.compat) + ca.sum1(self.rho)
+             + ca.sum1(self.tau), gvec],
             ["w", "P"],
             ["u", "q", "v", "force", "lam", "cop", "zmp_error", "cost", "lyapunov", "torque_cost",
              "soft_violation", "g"])
