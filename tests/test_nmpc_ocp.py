@@ -4,6 +4,8 @@ Physics-style checks: a CoP inside/outside the foot, a shank crossing a stair no
 tread's edge, the swing-velocity envelopes of (12)-(13), the touchdown maps against the model.
 """
 
+from pathlib import Path
+
 import casadi as ca
 import numpy as np
 import pytest
@@ -13,7 +15,9 @@ from biped_cosim.components.controller.ocp import (DOUBLE_SUPPORT, LAYOUT, SINGL
                                                    SwingGeometry)
 from biped_cosim.components.controller.touchdown import touchdown_maps
 from biped_cosim.components.controller.settings import REAR_MIN_FORCE_FRACTION, NmpcSettings
-from biped_cosim.components.controller.solver import Ipopt, RealTimeIteration, SqpMethod
+from biped_cosim.components.controller.solver import (BOUND_TOLERANCE, STATUS_NOT_CONVERGED,
+                                                      STATUS_OK, Ipopt, RealTimeIteration,
+                                                      SqpMethod, bound_violation)
 from biped_cosim.components.controller.terrain_view import (
     DESCENDING_SWING_ROOM_M, DESCENDING_SWING_SPEED_MPS, HIP_FLOOR_M, StairReading, TerrainView)
 from biped_cosim.components.controller.nmpc import (COM_VELOCITY_REFERENCE_MPS,
@@ -401,3 +405,27 @@ def test_the_torso_bound_has_its_own_slack(phase):
             assert others == [True, True, False, True, True]
 
 
+def test_a_solution_outside_the_variable_bounds_is_solved_again():
+    """A recorded lift-off problem (everyday stairs from 0.6 m, t = 0.45 s, cold start) on which
+    qpOASES with the "mpc" options runs off along the slacks (-1e4 per SQP iteration, the cost to
+    -1e11): the sqp solver detects the iterate outside the variable bounds and solves the problem
+    again with qpOASES' library defaults. Its answer is inside the bounds, with a cost >= 0 (every
+    term of the objective is), and it converges."""
+    data = np.load(Path(__file__).parent / "data" / "lift_off_qp_runaway.npz")
+    ocp = PhaseOcp(SETTINGS, int(data["phase"]))
+    result = SqpMethod(ocp, SETTINGS.sqp_max_iter).solve(data["P"], data["guess"])
+    assert bound_violation(ocp, result.w) <= BOUND_TOLERANCE
+    assert result.status in (STATUS_OK, STATUS_NOT_CONVERGED)
+    cost = float(ocp.evaluate(result.w, data["P"])[7])
+    assert 0.0 <= cost < 1e4
+
+
+def test_bound_violation_measures_the_distance_outside():
+    ocp = PhaseOcp(SETTINGS, SINGLE_SUPPORT)
+    w = np.zeros(ocp.nw)
+    assert bound_violation(ocp, w) == 0.0
+    lo = ocp.index["sigma"][0]
+    w[lo] = -0.25
+    assert bound_violation(ocp, w) == pytest.approx(0.25)
+    w[0] = np.nan
+    assert bound_violation(ocp, w) == np.inf

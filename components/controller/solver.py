@@ -88,6 +88,18 @@ FAST_QPOASES = dict(LIBRARY_QPOASES, enableEqualities=True, initialStatusBounds=
 QPOASES_OPTIONS = {"library": LIBRARY_QPOASES, "mpc": FAST_QPOASES}
 #: sqp: stopping tolerance on the dual infeasibility (sqpmethod's tol_du)
 SQP_TOL_DU = 1e-2
+#: a solution further than this outside the variable bounds (slacks >= 0, the acceleration box) is
+#: not a solution: "mpc"'s qpOASES (no nonzero-curvature tests, no flipping bounds) can return
+#: steps that run off along the slacks' nearly flat directions (docs/nmpc.md, Solver)
+BOUND_TOLERANCE = 1e-6
+
+
+def bound_violation(ocp: PhaseOcp, w: np.ndarray) -> float:
+    """How far `w` is outside the OCP's variable bounds (0 inside; inf if not finite)."""
+    w = np.asarray(w, dtype=float).ravel()
+    if not np.all(np.isfinite(w)):
+        return float("inf")
+    return float(max(np.max(ocp.lbw - w), np.max(w - ocp.ubw), 0.0))
 
 
 @dataclass
@@ -135,9 +147,27 @@ class RealTimeIteration(_Base):
         self._qp_structure = {"h": ocp.hessian_gn.sparsity(), "a": jac.sparsity()}
         self.qp = self._new_qp()
 
-    def _new_qp(self) -> ca.Function:
+    def _new_qp(self, options=None) -> ca.Function:
         with quiet_native_stdout():
-            return ca.conic("rti_qp", "qpoases", self._qp_structure, self.qp_options)
+            return ca.conic("rti_qp", "qpoases", self._qp_structure, options or self.qp_options)
+
+    def _qp_step(self, w, lam, H, grad, g, J):
+        """(step, multipliers, qpOASES stats) of the QP at w; a step that leaves the variable
+        bounds is solved again with qpOASES' library defaults."""
+        arguments = dict(h=H, g=grad, a=J, lba=self.ocp.lbg - g, uba=self.ocp.ubg - g,
+                         lbx=self.ocp.lbw - w, ubx=self.ocp.ubw - w, lam_a0=lam)
+        with quiet_native_stdout((1, 2)):
+            result = self.qp(**arguments)
+        stats = self.qp.stats()
+        step = np.asarray(result["x"]).ravel()
+        if stats.get("success", False) and bound_violation(self.ocp, w + step) > BOUND_TOLERANCE:
+            robust = self._new_qp(LIBRARY_QPOASES)
+            with quiet_native_stdout((1, 2)):
+                result = robust(**arguments)
+            stats = robust.stats()
+            step = np.asarray(result["x"]).ravel()
+            self.qp = self._new_qp()  # the hot start of the old one followed the bad step
+        return step, np.asarray(result["lam_a"]).ravel(), stats
 
     def solve(self, P, w_guess, lam_guess=None) -> SolveResult:
         start = time.perf_counter()
@@ -148,20 +178,14 @@ class RealTimeIteration(_Base):
         for _ in range(self.iterations):
             done += 1
             H, grad, g, J = self.linearize(w, P)
-            g = np.asarray(g).ravel()
-            with quiet_native_stdout((1, 2)):
-                result = self.qp(h=H, g=grad, a=J, lba=self.ocp.lbg - g, uba=self.ocp.ubg - g,
-                                 lbx=self.ocp.lbw - w, ubx=self.ocp.ubw - w, lam_a0=lam)
-            stats = self.qp.stats()
+            step, lam_step, stats = self._qp_step(w, lam, H, grad, np.asarray(g).ravel(), J)
             if not stats.get("success", False):
                 status, message = STATUS_FAILED, str(stats.get("return_status", "qp failed"))
                 # qpOASES keeps its hot-start state in the Function's memory and cannot hot-start
                 # from a failed QP ("Unable to perform homotopy"): start a fresh QP solver
                 self.qp = self._new_qp()
                 break
-            step = np.asarray(result["x"]).ravel()
-            w = w + step
-            lam = np.asarray(result["lam_a"]).ravel()
+            w, lam = w + step, lam_step
             if np.max(np.abs(step)) < self.step_tolerance:
                 break
         elapsed = 1e3 * (time.perf_counter() - start)
@@ -196,17 +220,30 @@ class SqpMethod(_Base):
             "error_on_fail": False, "tol_pr": 1e-6, "tol_du": SQP_TOL_DU,
             "min_step_size": 1e-10}
         self.solver = self._new_solver()
+        self._robust_solver = None  # built at its first use: qpOASES' library defaults
 
-    def _new_solver(self) -> ca.Function:
+    def _new_solver(self, qp_options=None) -> ca.Function:
+        options = dict(self._options)
+        if qp_options is not None:
+            options["qpsol_options"] = dict(qp_options)
         with quiet_native_stdout():
-            return ca.nlpsol(f"sqp_{self.ocp.phase}", "sqpmethod", self._nlp_function,
-                             self._options)
+            return ca.nlpsol(f"sqp_{self.ocp.phase}", "sqpmethod", self._nlp_function, options)
 
     def solve(self, P, w_guess, lam_guess=None) -> SolveResult:
+        """sqpmethod from the guess; a result outside the variable bounds is solved again from
+        the same guess with qpOASES' library defaults (and is a failure if it stays outside)."""
         start = time.perf_counter()
+        arguments = nlp_arguments(self.ocp, P, w_guess, lam_guess)
         with quiet_native_stdout((1, 2)):
-            result = self.solver(**nlp_arguments(self.ocp, P, w_guess, lam_guess))
+            result = self.solver(**arguments)
         stats = self.solver.stats()
+        if bound_violation(self.ocp, result["x"]) > BOUND_TOLERANCE:
+            self.solver = self._new_solver()  # its QP hot start followed the bad steps
+            if self._robust_solver is None:
+                self._robust_solver = self._new_solver(LIBRARY_QPOASES)
+            with quiet_native_stdout((1, 2)):
+                result = self._robust_solver(**arguments)
+            stats = self._robust_solver.stats()
         return_status = stats.get("return_status", "")
         if stats.get("success", False):
             status = STATUS_OK
@@ -214,6 +251,8 @@ class SqpMethod(_Base):
             status = STATUS_NOT_CONVERGED
         else:
             status = STATUS_FAILED
+        if bound_violation(self.ocp, result["x"]) > BOUND_TOLERANCE:
+            status, return_status = STATUS_FAILED, "outside the variable bounds"
         if status == STATUS_FAILED:
             # a failed QP leaves qpOASES unable to hot-start (see RealTimeIteration.solve)
             self.solver = self._new_solver()
