@@ -329,6 +329,23 @@ def test_descending_swing_rule():
     assert abs(target_row(-0.02)) < 0.05 * abs(pushed)  # past the target: no push
 
 
+def test_descending_push_carries_the_heel_past_the_nose_gate():
+    """Onto a tread barely longer than the foot (0.25 m: the heel may land in [0.32, 0.33]), (12)'s
+    descending push fades between the nose gate x_switch (past it the heel may come down) and its
+    stop, not over the whole 0.1 m room before it: 1 cm short of the gate the foot is still pushed
+    at more than half the unfaded rate, and it is not pushed past the tread's middle."""
+    geometry = SwingGeometry(NmpcSettings(), 0.2)
+    terrain = {"y_start": 0.0, "dest_z": -0.25, "h_apex": 0.06, "dest_lo": 0.30,
+               "dest_hi": 0.55, "x_switch": 0.32, "swing_v_floor": 0.15}
+    push = lambda heel, extra, to_target=None: float(np.array(geometry.velocity_envelopes(
+        ca.DM((heel, 0.03)), ca.DM((0.0, 0.0)), 0.3, {**terrain, **extra}, to_target))[0, 0])
+    unfaded = push(0.31, {"dest_hi": 50.0})
+    assert unfaded < 0.0
+    for to_target in (None, 0.015):  # the target: the middle of the heel's landing range, 0.325
+        assert push(0.31, {"swing_room": 0.1}, to_target) < 0.5 * unfaded
+    assert abs(push(0.34, {"swing_room": 0.1}, -0.015)) < 0.05 * abs(unfaded)
+
+
 def test_ascending_theta1_funnel():
     """Stepping up (the swing foot left a lower tread) theta1's upper limit is a funnel: the
     measured theta1 + THETA1_FUNNEL_MARGIN_DEG, never below Table 2's 30 deg nor above

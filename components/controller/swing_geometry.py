@@ -99,12 +99,18 @@ class SwingGeometry:
         if "swing_room" in terrain:  # descending: no forward push past the lower tread's window
             # nor past the foothold target (a foot still high above a much lower tread would be
             # pushed on past it while it comes down, and land far ahead of the COM)
-            window_end = terrain["dest_hi"] - self.foot_length - 2 * st.edge_margin_m
+            # (a tread shorter than the foot plus both margins: its middle, as the target's)
+            window_end = ca.fmax(terrain["dest_hi"] - self.foot_length - 2 * st.edge_margin_m,
+                                 0.5 * (terrain["dest_lo"] + terrain["dest_hi"]
+                                        - self.foot_length))
             ahead = window_end - x_e
             if to_target is not None:  # or before the foothold target, whichever comes first
                 ahead = smooth_min(ahead, to_target, SMOOTHING_M)
-            fade = smooth_min(smooth_max(ahead / ca.fmax(room, 1e-3), 0.0, 0.05),
-                              1.0, 0.05)
+            # the push fades between the nose gate (x_switch: the heel may come down past it) and
+            # that stop, over at most `room`: it carries the heel past the gate
+            span = smooth_max(smooth_min(room, ahead + x_e - terrain["x_switch"], SMOOTHING_M),
+                              0.005, SMOOTHING_M)  # >= 2.5 mm
+            fade = smooth_min(smooth_max(ahead / span, 0.0, 0.05), 1.0, 0.05)
             beta_min = beta_min * ca.if_else(room > 0.0, fade, 1.0)
         horizontal_low = xdot - beta_min * speed * s12
         horizontal_high = st.beta_max * speed * s12 - xdot
