@@ -100,11 +100,11 @@ def test_cop_rows_are_positive_inside_the_foot_and_negative_outside(ssp):
     assert inside and outside  # both signs were seen
 
 
-def test_cop_and_friction_rows_are_per_load_under_a_small_load_too():
+def test_cop_rows_are_per_load_under_a_small_load_too():
     """The rear foot's CoP row in double support, (u1 + (w - m) Fz) / max(Fz, the least rear load
-    REAR_MIN_FORCE_FRACTION x weight), is in metres of CoP, and its friction rows are per load:
-    a CoP past the toe or a slip of a lightly loaded foot is penalised as under a heavy load
-    (divided by the weight, 1/100 as much at 1 %)."""
+    REAR_MIN_FORCE_FRACTION x weight), is in metres of CoP: a CoP past the toe of a lightly
+    loaded foot is penalised as under a heavy load (divided by the weight, 1/100 as much at 1 %).
+    Its friction rows stay per weight (per load they did not pay on the campaign)."""
     theta = np.array([0.2, 0.2, 0.0, -0.2, -0.2])  # both feet on flat ground, 0.41 m apart
     dsp = PhaseOcp(SETTINGS, DOUBLE_SUPPORT)
     P = flat_parameters(theta, np.zeros(5), DOUBLE_SUPPORT)
@@ -127,11 +127,11 @@ def test_cop_and_friction_rows_are_per_load_under_a_small_load_too():
         expected = (u1 + (MODEL.foot_length - SETTINGS.cop_margin_m) * fz) / scale
         g = np.asarray(values["g"]).ravel()
         assert g[toe] == pytest.approx(expected, abs=1e-6)
-        # the friction rows too: (mu Fz -+ Fx) / the same scale, the cone's margin per load
+        # the friction rows: (mu Fz -+ Fx) / weight
         fx = float(MODEL.stance_ground_force(
             theta, np.zeros(5), *MODEL.dsp_dynamics(theta, np.zeros(5), u))[0])
         mu = SETTINGS.friction_coefficient
-        assert g[friction] == pytest.approx([(mu * fz - fx) / scale, (mu * fz + fx) / scale],
+        assert g[friction] == pytest.approx([(mu * fz - fx) / weight, (mu * fz + fx) / weight],
                                             abs=1e-6)
 
 

@@ -154,7 +154,7 @@ class OcpConstruction:
         scale = self.load_scale(fz)
         self.cop_rows(u[0], fz, scale, k, None)
         mu = st.friction_coefficient
-        self.stage("friction", ca.vertcat(mu * fz - fx, mu * fz + fx) / scale, 0.0, np.inf, k)
+        self.stage("friction", ca.vertcat(mu * fz - fx, mu * fz + fx) / weight, 0.0, np.inf, k)
         if not self.double:
             self.stage("normal_force", fz / weight, STANCE_MIN_FORCE_FRACTION, np.inf, k)
             if st.capture_point_cop:
@@ -177,10 +177,11 @@ class OcpConstruction:
 
     def load_scale(self, fz):
         """max(Fz, the rear foot's least load REAR_MIN_FORCE_FRACTION x weight) (N): the
-        actuated foot's CoP and friction rows are divided by its load, not by the weight, so that
-        a violation of the soft rows costs as much under a small load as under the whole weight
-        (divided by the weight, a CoP 4 cm past the toe of a foot carrying 1 % of it cost as
-        little as a 0.4 mm one under the whole weight; the same for a slip)."""
+        actuated foot's CoP rows are divided by its load, not by the weight, so that a violation
+        of the soft rows costs as much under a small load as under the whole weight (divided by
+        the weight, a CoP 4 cm past the toe of a foot carrying 1 % of it cost as little as a
+        0.4 mm one under the whole weight). Its friction rows stay divided by the weight: per load
+        they did not pay on the campaign (docs/campaign.md)."""
         return ca.fmax(fz, REAR_MIN_FORCE_FRACTION * self.weight)
 
     def cop_rows(self, u1, fz, scale, k: int, hard, suffix: str = "") -> None:
@@ -216,7 +217,7 @@ class OcpConstruction:
         mu, scale = st.friction_coefficient, self.load_scale(end_force[1])
         self.cop_rows(u[0], end_force[1], scale, k, False, "_end")
         self.stage("friction_end", ca.vertcat(mu * end_force[1] - end_force[0],
-                                              mu * end_force[1] + end_force[0]) / scale,
+                                              mu * end_force[1] + end_force[0]) / weight,
                    0.0, np.inf, k, False)
         minimum = REAR_MIN_FORCE_FRACTION if self.double else STANCE_MIN_FORCE_FRACTION
         self.stage("normal_force_end", end_force[1] / weight, minimum, np.inf, k, False)
