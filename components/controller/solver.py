@@ -237,7 +237,8 @@ class SqpMethod(_Base):
         with quiet_native_stdout((1, 2)):
             result = self.solver(**arguments)
         stats = self.solver.stats()
-        if bound_violation(self.ocp, result["x"]) > BOUND_TOLERANCE:
+        outside = bound_violation(self.ocp, result["x"]) > BOUND_TOLERANCE
+        if outside:
             self.solver = self._new_solver()  # its QP hot start followed the bad steps
             if self._robust_solver is None:
                 self._robust_solver = self._new_solver(LIBRARY_QPOASES)
@@ -251,11 +252,15 @@ class SqpMethod(_Base):
             status = STATUS_NOT_CONVERGED
         else:
             status = STATUS_FAILED
-        if bound_violation(self.ocp, result["x"]) > BOUND_TOLERANCE:
+        if outside and bound_violation(self.ocp, result["x"]) > BOUND_TOLERANCE:
             status, return_status = STATUS_FAILED, "outside the variable bounds"
         if status == STATUS_FAILED:
-            # a failed QP leaves qpOASES unable to hot-start (see RealTimeIteration.solve)
-            self.solver = self._new_solver()
+            # a failed QP leaves qpOASES unable to hot-start (see RealTimeIteration.solve): the
+            # solver that failed is built again (the default one already was before a re-solve)
+            if outside:
+                self._robust_solver = None
+            else:
+                self.solver = self._new_solver()
         elapsed = 1e3 * (time.perf_counter() - start)
         return SolveResult(np.asarray(result["x"]).ravel(), np.asarray(result["lam_g"]).ravel(),
                            status, int(stats.get("iter_count", 0)), elapsed, return_status)
