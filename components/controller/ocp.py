@@ -80,11 +80,7 @@ class PhaseOcp:
         eps = SMOOTHING_M
         points = self.model.points(q, p)
         target = self.capture_point(q, v, p, points[:, 5]) + terrain["xi_offset"]
-        low = terrain["dest_lo"] + 2 * self.settings.edge_margin_m
-        high = terrain["dest_hi"] - self.foot_length - 2 * self.settings.edge_margin_m
-        # a tread shorter than the foot plus both margins: the target is the tread's centre
-        mid = 0.5 * (terrain["dest_lo"] + terrain["dest_hi"] - self.foot_length)
-        low, high = ca.fmin(low, mid), ca.fmax(high, mid)
+        low, high = self.geometry.heel_window(terrain)
         target = smooth_min(smooth_max(target, low, eps), ca.fmax(high, low), eps)
         heel = points[:, 4]
         return heel[0] - target, heel[1] - terrain["dest_z"]

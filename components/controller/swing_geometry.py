@@ -75,6 +75,15 @@ class SwingGeometry:
         cap = y0 + 1.4 * (terrain["h_apex"] - y0) - y_e  # H_m is the swing's maximum height
         return s12_horizontal, s12 * fade, s12, switch, cap
 
+    def heel_window(self, terrain):
+        """(low, high): the x range of the swing heel's landing on the destination tread, the
+        whole foot on it by two edge margins at each end; on a tread shorter than the foot plus
+        four margins both are its middle."""
+        margin, w = self.settings.edge_margin_m, self.foot_length
+        mid = 0.5 * (terrain["dest_lo"] + terrain["dest_hi"] - w)
+        return (ca.fmin(terrain["dest_lo"] + 2 * margin, mid),
+                ca.fmax(terrain["dest_hi"] - w - 2 * margin, mid))
+
     def velocity_envelopes(self, swing_ankle, swing_velocity, com_vx, terrain, to_target=None):
         """(12) and (13) as rows >= 0: [xdot - b_min v s, b_max v s - xdot, lift, landing, and the
         height cap y_e <= y0 + 1.4 (H_m - y0)]. `to_target` (m): how far the foothold target is
@@ -99,11 +108,7 @@ class SwingGeometry:
         if "swing_room" in terrain:  # descending: no forward push past the lower tread's window
             # nor past the foothold target (a foot still high above a much lower tread would be
             # pushed on past it while it comes down, and land far ahead of the COM)
-            # (a tread shorter than the foot plus both margins: its middle, as the target's)
-            window_end = ca.fmax(terrain["dest_hi"] - self.foot_length - 2 * st.edge_margin_m,
-                                 0.5 * (terrain["dest_lo"] + terrain["dest_hi"]
-                                        - self.foot_length))
-            ahead = window_end - x_e
+            ahead = self.heel_window(terrain)[1] - x_e
             if to_target is not None:  # or before the foothold target, whichever comes first
                 ahead = smooth_min(ahead, to_target, SMOOTHING_M)
             # the push fades between the nose gate (x_switch: the heel may come down past it) and
