@@ -10,6 +10,7 @@ from biped_cosim.components.controller.lift_off import (LIFT_OFF_CAPTURE_MARGIN_
                                                        DoubleSupportState, lift_off_requested)
 from biped_cosim.components.controller.ocp import SwingGeometry
 from biped_cosim.components.controller.settings import REAR_MIN_FORCE_FRACTION, NmpcSettings
+from biped_cosim.components.controller.terrain_view import StairReading, TerrainView
 
 FUNNEL = NmpcSettings(landing_funnel_height_m=0.03)
 TREAD = {"dest_z": 0.2, "dest_lo": 0.3}  # a tread 0.2 m up, its riser 0.3 m ahead
@@ -140,3 +141,24 @@ def test_capture_point_lift_off_waits_for_the_capture_point():
     assert lift_off_requested(st, up((0.10 + 0.05) * omega))
     assert not lift_off_requested(st, up((0.10 - 0.01) * omega))
     assert not lift_off_requested(st.with_(lift_off_rule="rear_force"), up(2.0))
+    # both feet on one tread and the next swing going up: the capture point alone decides too
+    level = lambda com_vx, step_up_next: DoubleSupportState(
+        rear_normal_force_n=300.0, weight_n=700.0, com_x_m=0.2, front_ankle_x_m=0.30,
+        com_vx_mps=com_vx, com_height_m=0.8, step_up_next=step_up_next)
+    assert lift_off_requested(st, level((0.10 + 0.05) * omega, True))
+    assert not lift_off_requested(st, level((0.10 + 0.05) * omega, False))
+    assert not lift_off_requested(st, level((0.10 - 0.01) * omega, True))
+
+
+def test_the_next_swing_steps_up_only_without_room_on_the_stance_tread():
+    view = TerrainView(NmpcSettings(), foot_length=0.2)
+    # stance ankle at 0.76 m, the riser 0.24 m ahead of it (0.04 m past the toe): no room
+    close = StairReading(0.76, 0.0, 0.0, 1.0, 0.13, 1.0, 0.3)
+    assert not view.has_room_for_a_step(close)
+    assert view.steps_up_next(close)
+    # the same riser 0.52 m ahead: a step on this tread first
+    far = StairReading(0.48, 0.0, 0.0, 1.0, 0.13, 1.0, 0.3)
+    assert view.has_room_for_a_step(far) and not view.steps_up_next(far)
+    # no room, but the tread ahead is lower: not a step up
+    down = StairReading(0.76, 0.3, 0.3, 1.0, 0.13, 1.0, 0.3)
+    assert not view.steps_up_next(down)

@@ -15,9 +15,11 @@ Rules (`NmpcSettings.lift_off_rule`):
   `LIFT_OFF_CAPTURE_MARGIN_M` ahead of the front ankle: on the front foot alone the ankle torque
   can only hold a capture point inside that foot (Pratt et al. 2006, Englsberger et al. 2015);
   lifting off with it behind the front ankle stalls the robot there and it falls back (default).
-  Stepping up (the front ankle `STEP_UP_FRONT_M` above the rear one) the capture point alone
-  decides: the rear leg carries the COM up and stays loaded, and waiting for it to unload left
-  the front shank leaning into the next riser (docs/nmpc.md 2);
+  Stepping up (the front ankle `STEP_UP_FRONT_M` above the rear one, or the swing after the
+  lift-off going up: `DoubleSupportState.step_up_next`) the capture point alone decides: the rear
+  leg carries the COM up and stays loaded, and waiting for it to unload left the front shank
+  leaning into the next riser, or the COM past the front ankle before a step up began
+  (docs/nmpc.md 2);
 * ``at_impact``: for the plant's unilateral contacts, where a touchdown whose map (4) would pull
   the rear foot releases it: double support ends at that impact (a leg exchange, as in hybrid
   zero dynamics walking); the controller then places the foothold behind the capture point and
@@ -48,6 +50,7 @@ class DoubleSupportState:
     com_height_m: float = 1.0  # the COM's height above the front ankle
     gravity_mps2: float = 9.81
     front_ankle_z_m: float = 0.0  # relative to the rear ankle
+    step_up_next: bool = False  # the swing after this lift-off goes up (to the tread ahead)
 
     @property
     def capture_point_x_m(self) -> float:
@@ -64,7 +67,7 @@ def lift_off_requested(settings: NmpcSettings, state: DoubleSupportState) -> boo
         return rear_force
     if rule in ("capture_point", "at_impact"):
         # stepping up, the rear leg carries the COM up and stays loaded: the capture point decides
-        stepping_up = state.front_ankle_z_m > STEP_UP_FRONT_M
+        stepping_up = state.front_ankle_z_m > STEP_UP_FRONT_M or state.step_up_next
         return (rear_force or stepping_up) and (state.capture_point_x_m
                                                 >= state.front_ankle_x_m
                                                 + LIFT_OFF_CAPTURE_MARGIN_M)

@@ -256,7 +256,7 @@ class Nmpc:
             return out
         out = self._solve(DOUBLE_SUPPORT, theta, theta_dot, reading, model_p)
         total_ms = out.solve_ms
-        if self._lift_off_now(out, theta, theta_dot):
+        if self._lift_off_now(out, theta, theta_dot, reading):
             # the plant lifts the rear foot at the start of this step and holds our torque in the
             # single support that follows: solve that OCP for the relabelled state
             new_theta, new_theta_dot = relabel(theta, theta_dot)
@@ -328,16 +328,21 @@ class Nmpc:
             return (1 - s) * theta + s * q[:, 1], (1 - s) * theta_dot + s * v[:, 1]
         return theta, theta_dot
 
-    def _lift_off_now(self, out: ControlOutput, theta, theta_dot) -> bool:
+    def _lift_off_now(self, out: ControlOutput, theta, theta_dot, reading: StairReading) -> bool:
+        """The lift-off rule (lift_off.py) at the measured state, under this step's double-support
+        plan; the swing after the lift-off steps up if the front foot's tread has no room for a
+        step and the tread ahead of it is higher."""
         if not out.plan:
             return False
         points = self.model.points(theta)
+        step_up_next = self.terrain.steps_up_next(self._reading_after_lift_off(theta, reading))
         com_vx = float(self.model.com_velocity(theta, theta_dot)[0])
         state = DoubleSupportState(float(out.plan["force"][1, 0]), self.weight,
                                    float(points["com"][0]), float(points["ankle_swing"][0]),
                                    com_vx,
                                    float(points["com"][1] - points["ankle_swing"][1]),
-                                   self.robot.gravity_mps2, float(points["ankle_swing"][1]))
+                                   self.robot.gravity_mps2, float(points["ankle_swing"][1]),
+                                   step_up_next)
         return lift_off_requested(self.settings, state)
 
     def _reading_after_lift_off(self, theta, reading: StairReading) -> StairReading:

@@ -101,6 +101,17 @@ class TerrainView:
             ahead = (mid, mid)
         return {"here": (m, here_end - w - m), "ahead": ahead}
 
+    def has_room_for_a_step(self, reading: StairReading) -> bool:
+        """The stance tread has room for a step: a heel landing `LANDING_ROOM_M` ahead of the
+        stance ankle keeps the whole foot on it (the default destination "here")."""
+        return reading.here_end_x - reading.stance_x - self.foot_length >= LANDING_ROOM_M
+
+    def steps_up_next(self, reading: StairReading) -> bool:
+        """The next swing from the stance foot goes up: the stance tread has no room for a step
+        and the tread ahead is higher."""
+        return (not self.has_room_for_a_step(reading)
+                and reading.ahead_z > reading.stance_z + 1e-3)
+
     def choose_destination(self, reading: StairReading, target_x: float) -> str:
         """The tread whose landing window contains the foothold target (relative x), else the one
         whose window comes nearest to it ("here" or "ahead")."""
@@ -137,7 +148,7 @@ class TerrainView:
         x_ahead_end = rel_x(reading.ahead_x + reading.ahead_depth)
         # destination of the swing foot: the stance tread if it has room for a step, else the next
         if destination is None:
-            destination = "here" if here_end - self.foot_length >= LANDING_ROOM_M else "ahead"
+            destination = "here" if self.has_room_for_a_step(reading) else "ahead"
         same_tread = destination == "here"
         if same_tread:
             dest = (0.0, 0.0, here_end)
