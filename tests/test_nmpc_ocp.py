@@ -406,6 +406,30 @@ def test_descending_rear_corner_release_and_y0():
     assert values[True]["h_apex"] == pytest.approx(NmpcSettings().swing_apex_m)
 
 
+def test_y0_from_the_stance_tread_for_a_step_onto_it_from_a_higher_tread():
+    """A step that leaves a higher tread and lands on the stance tread (a short tread, the foot
+    next to the stance foot): y0 and H_m come from the stance tread once the heel is past its rear
+    edge (with the higher tread's y0 the heel, below it, was held still by (12)); its rear corner
+    stays in (14), the destination not being lower."""
+    from biped_cosim.components.controller.nmpc import Nmpc
+    below = StairReading(-1.0, 0.0, 0.0, -0.5, 0.2, -0.5, 1.0)  # a flight up to a landing
+    landing = StairReading(0.0, 0.2, 0.2, 0.5, 0.0, 0.5, 0.4)
+    values = {}
+    for flags in (True, False):
+        nmpc = Nmpc(NmpcSettings(jit=False, stair_swing_rules=flags))
+        nmpc.terrain.update(below)
+        nmpc.memory.update(destination="here", destination_stance=0.0)
+        P = nmpc.parameters(MID_STANCE, MID_STANCE_RATE, SINGLE_SUPPORT, landing,
+                            swing_start_z=0.4)
+        values[flags] = {n: float(P[LAYOUT.slices[n]][0])
+                         for n in ("corner1_z", "y_start", "h_apex", "dest_z")}
+    assert values[True]["dest_z"] == 0.0
+    assert values[False]["y_start"] == pytest.approx(0.2)
+    assert values[True]["y_start"] == 0.0
+    assert values[True]["h_apex"] == pytest.approx(NmpcSettings().swing_apex_m)
+    assert values[True]["corner1_z"] == pytest.approx(0.0)
+
+
 @pytest.mark.parametrize("phase", [SINGLE_SUPPORT, DOUBLE_SUPPORT])
 def test_the_torso_bound_has_its_own_slack(phase):
     """(10)'s torso rows are softened by their own L1 slack tau_k, the other joints' by the node's

@@ -163,11 +163,12 @@ class Nmpc:
             # stepping down past the stance tread's rear corner: (14) for it would keep the swing
             # ankle above the stance tread (docs/nmpc.md 4b, the rear corner release)
             terrain["corner1_z"] = NO_CORNER_Z
-        if (phase == SINGLE_SUPPORT and st.stair_swing_rules and terrain["dest_z"] < -1e-3
+        if (phase == SINGLE_SUPPORT and st.stair_swing_rules and terrain["dest_z"] < 1e-3
                 and terrain["y_start"] > 1e-3
                 and points["ankle_swing"][0] > terrain["corner1_x"] + st.edge_margin_m):
-            # stepping down from a higher tread, the heel past the stance tread's rear edge: the
-            # lift half's y0 and H_m from the stance tread (docs/nmpc.md 4b)
+            # leaving a higher tread for the stance tread or a lower one, the heel past the stance
+            # tread's rear edge: the lift half's y0 and H_m from the stance tread (below the tread
+            # it left, (12) would hold the foot still; docs/nmpc.md 4b)
             terrain["y_start"] = 0.0
             terrain["h_apex"] = st.swing_apex_m
         from_above = (phase == SINGLE_SUPPORT and swing_start_z is not None
