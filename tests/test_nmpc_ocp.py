@@ -346,10 +346,10 @@ def test_descending_push_carries_the_heel_past_the_nose_gate():
     assert abs(push(0.34, {"swing_room": 0.1}, -0.015)) < 0.05 * abs(unfaded)
 
 
-def test_ascending_theta1_funnel():
-    """Stepping up (the swing foot left a lower tread) theta1's upper limit is a funnel: the
-    measured theta1 + THETA1_FUNNEL_MARGIN_DEG, never below Table 2's 30 deg nor above
-    stepping_theta1_max_deg; on the level Table 2's."""
+def test_theta1_funnel():
+    """Stepping up (the swing foot left a lower tread), or with the stance shank past Table 2's
+    30 deg, theta1's upper limit is a funnel: the measured theta1 + THETA1_FUNNEL_MARGIN_DEG, never
+    below 30 deg nor above stepping_theta1_max_deg; on the level, the shank inside, 30 deg."""
     from biped_cosim.components.controller.nmpc import Nmpc
     nmpc = Nmpc(NmpcSettings(jit=False))
     up = StairReading(0.0, 0.2, 0.2, 0.35, 0.4, 0.35, 0.3)
@@ -364,8 +364,12 @@ def test_ascending_theta1_funnel():
                                                        + THETA1_FUNNEL_MARGIN_DEG))
     nmpc.reset()
     level = StairReading(0.0, 0.0, 0.0, 50.0, 0.0, 50.0, 1000.0)
-    P = nmpc.parameters(leaning, MID_STANCE_RATE, SINGLE_SUPPORT, level, swing_start_z=0.0)
+    P = nmpc.parameters(MID_STANCE, MID_STANCE_RATE, SINGLE_SUPPORT, level, swing_start_z=0.0)
     assert np.rad2deg(P[high][0]) == pytest.approx(30.0)
+    for phase in (SINGLE_SUPPORT, DOUBLE_SUPPORT):  # past the limit on the level: the funnel
+        nmpc.reset()
+        P = nmpc.parameters(leaning, MID_STANCE_RATE, phase, level, swing_start_z=0.0)
+        assert np.rad2deg(P[high][0]) == pytest.approx(42.0 + THETA1_FUNNEL_MARGIN_DEG)
 
 
 def test_narrow_tread_landing_window():

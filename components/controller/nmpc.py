@@ -184,8 +184,10 @@ class Nmpc:
         high = np.deg2rad(np.array(st.theta_max_deg, dtype=float))
         if terrain["dest_z"] < -1e-3:  # stepping down: the stance shank may lean further
             high[0] = max(high[0], np.deg2rad(st.stepping_theta1_max_deg))
-        if from_below or front_higher:  # stepping up: the stance shank may lean as it landed
-            # a funnel: the limit starts where the shank is (plus a margin), capped
+        if from_below or front_higher or theta[0] > high[0]:
+            # stepping up the stance shank may lean as it landed, and a shank past its limit is
+            # not thrown back by the limit's L1 penalty: a funnel, the limit starts where the
+            # shank is (plus a margin), capped
             funnel = min(float(theta[0]) + np.deg2rad(THETA1_FUNNEL_MARGIN_DEG),
                          np.deg2rad(st.stepping_theta1_max_deg))
             high[0] = max(high[0], funnel)
