@@ -97,10 +97,10 @@ class NmpcSettings:
         "stepping down (the destination lower) Table 2's 30 deg cannot reach a 0.2 m lower tread "
         "(the paper's own descending fixed point (59) has 57.6 deg), and with 60 deg the stance "
         "knee cannot lower the hip far enough to reach a 0.3 m lower tread before the COM passes "
-        "the stance toe (docs/nmpc.md 4); stepping up, or with the shank past its limit, it caps the "
-        "theta1 funnel (the measured theta1 plus nmpc.THETA1_FUNNEL_MARGIN_DEG: the shank lands "
-        "on a higher tread leaning past 30 deg, and a violated limit is corrected violently by its "
-        "L1 penalty; docs/nmpc.md); 30 is Table 2", 0.0, 90.0)
+        "the stance toe (docs/nmpc.md 4); stepping up, or with the shank past its limit, it caps "
+        "the theta1 funnel (the measured theta1 plus nmpc.THETA1_FUNNEL_MARGIN_DEG: the shank "
+        "lands on a higher tread leaning past 30 deg, and a violated limit is corrected violently "
+        "by its L1 penalty; docs/nmpc.md); 30 is Table 2", 0.0, 90.0)
     single_support_hip_band: bool = parameter_field(
         True, "", "apply the hip band (11) in single support too, widened towards the destination "
         "tread (the paper lists it for double support only; false: only the safety floor "
