@@ -383,25 +383,33 @@ def test_narrow_tread_landing_window():
     assert high < low
 
 
-def test_descending_rear_corner_release_and_y0():
-    """Descending (docs/nmpc.md 4b): once the swing leg is past the stance tread's rear up-step
-    corner, (14) for it is dropped (it kept the swing ankle above the stance tread); after leaving a
-    higher tread, y0 and H_m of (12)-(13) come from the stance tread once the heel is past its rear
-    edge. Both only while the destination is lower; stair_swing_rules = false keeps (14)
-    and the higher tread's y0."""
+def swing_terrain_off_a_landing(destination: str) -> dict:
+    """The swing terrain parameters (corner1_z, y_start, h_apex, dest_z) of a swing that left a
+    flight's top tread (0.2 m above the landing) for `destination` ("ahead": the lower tread
+    beyond the landing; "here": the landing itself), with and without stair_swing_rules."""
     from biped_cosim.components.controller.nmpc import Nmpc
-    from biped_cosim.components.controller.terrain_view import NO_CORNER_Z
     below = StairReading(-1.0, 0.0, 0.0, -0.5, 0.2, -0.5, 1.0)  # a flight up to a landing
     landing = StairReading(0.0, 0.2, 0.2, 0.5, 0.0, 0.5, 0.4)  # on the landing, a lower tread ahead
     values = {}
     for flags in (True, False):
         nmpc = Nmpc(NmpcSettings(jit=False, stair_swing_rules=flags))
         nmpc.terrain.update(below)
-        nmpc.memory.update(destination="ahead", destination_stance=0.0)
+        nmpc.memory.update(destination=destination, destination_stance=0.0)
         P = nmpc.parameters(MID_STANCE, MID_STANCE_RATE, SINGLE_SUPPORT, landing,
                             swing_start_z=0.4)
         values[flags] = {n: float(P[LAYOUT.slices[n]][0])
                          for n in ("corner1_z", "y_start", "h_apex", "dest_z")}
+    return values
+
+
+def test_descending_rear_corner_release_and_y0():
+    """Descending (docs/nmpc.md 4b): once the swing leg is past the stance tread's rear up-step
+    corner, (14) for it is dropped (it kept the swing ankle above the stance tread), only while
+    the destination is lower; after leaving a higher tread, y0 and H_m of (12)-(13) come from the
+    stance tread once the heel is past its rear edge. stair_swing_rules = false keeps (14) and the
+    higher tread's y0."""
+    from biped_cosim.components.controller.terrain_view import NO_CORNER_Z
+    values = swing_terrain_off_a_landing("ahead")
     assert values[True]["dest_z"] == pytest.approx(-0.2)
     assert values[False]["corner1_z"] == pytest.approx(0.0)
     assert values[True]["corner1_z"] == NO_CORNER_Z
@@ -415,18 +423,7 @@ def test_y0_from_the_stance_tread_for_a_step_onto_it_from_a_higher_tread():
     next to the stance foot): y0 and H_m come from the stance tread once the heel is past its rear
     edge (with the higher tread's y0 the heel, below it, was held still by (12)); its rear corner
     stays in (14), the destination not being lower."""
-    from biped_cosim.components.controller.nmpc import Nmpc
-    below = StairReading(-1.0, 0.0, 0.0, -0.5, 0.2, -0.5, 1.0)  # a flight up to a landing
-    landing = StairReading(0.0, 0.2, 0.2, 0.5, 0.0, 0.5, 0.4)
-    values = {}
-    for flags in (True, False):
-        nmpc = Nmpc(NmpcSettings(jit=False, stair_swing_rules=flags))
-        nmpc.terrain.update(below)
-        nmpc.memory.update(destination="here", destination_stance=0.0)
-        P = nmpc.parameters(MID_STANCE, MID_STANCE_RATE, SINGLE_SUPPORT, landing,
-                            swing_start_z=0.4)
-        values[flags] = {n: float(P[LAYOUT.slices[n]][0])
-                         for n in ("corner1_z", "y_start", "h_apex", "dest_z")}
+    values = swing_terrain_off_a_landing("here")
     assert values[True]["dest_z"] == 0.0
     assert values[False]["y_start"] == pytest.approx(0.2)
     assert values[True]["y_start"] == 0.0
