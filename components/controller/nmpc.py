@@ -259,11 +259,11 @@ class Nmpc:
             return out
         out = self._solve(DOUBLE_SUPPORT, theta, theta_dot, reading, model_p)
         total_ms = out.solve_ms
-        if self._lift_off_now(out, theta, theta_dot, reading):
+        new_reading = self._reading_after_lift_off(theta, reading)
+        if self._lift_off_now(out, theta, theta_dot, new_reading):
             # the plant lifts the rear foot at the start of this step and holds our torque in the
             # single support that follows: solve that OCP for the relabelled state
             new_theta, new_theta_dot = relabel(theta, theta_dot)
-            new_reading = self._reading_after_lift_off(theta, reading)
             saved = copy.deepcopy(mem)
             # start from the double-support plan's accelerations, relabelled (a permutation)
             acc_guess = np.asarray(out.plan["w"])[:5 * st.Np].reshape(st.Np, 5)[:, ::-1].T
@@ -331,14 +331,16 @@ class Nmpc:
             return (1 - s) * theta + s * q[:, 1], (1 - s) * theta_dot + s * v[:, 1]
         return theta, theta_dot
 
-    def _lift_off_now(self, out: ControlOutput, theta, theta_dot, reading: StairReading) -> bool:
+    def _lift_off_now(self, out: ControlOutput, theta, theta_dot,
+                      reading_after: StairReading) -> bool:
         """The lift-off rule (lift_off.py) at the measured state, under this step's double-support
-        plan; the swing after the lift-off steps up if the front foot's tread has no room for a
-        step and the tread ahead of it is higher."""
+        plan; `reading_after` is what the sensor will report after the lift-off
+        (`_reading_after_lift_off`): the swing then steps up if the front foot's tread has no room
+        for a step and the tread ahead of it is higher."""
         if not out.plan:
             return False
         points = self.model.points(theta)
-        step_up_next = self.terrain.steps_up_next(self._reading_after_lift_off(theta, reading))
+        step_up_next = self.terrain.steps_up_next(reading_after)
         com_vx = float(self.model.com_velocity(theta, theta_dot)[0])
         state = DoubleSupportState(float(out.plan["force"][1, 0]), self.weight,
                                    float(points["com"][0]), float(points["ankle_swing"][0]),
