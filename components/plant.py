@@ -261,6 +261,7 @@ OUTPUT_PORTS = (
 FALL_CODES = (
     (20, "numerical failure", ("numerical failure",)),
     (None, "released rear foot came down", ("released rear foot",)),
+    (None, "foot came down behind", ("came down behind the stance foot",)),
     (None, "impact: rear foot inconsistent", ("neither pinned nor released",)),
     (11, "lift-off request presses foot down", ("lift-off requested",)),
     (10, "touchdown impulse pulls", ("would have to pull",)),

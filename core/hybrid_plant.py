@@ -35,10 +35,10 @@ from biped_cosim.core.plant_backend import (DOUBLE_SUPPORT, SINGLE_SUPPORT, Hybr
                                             HybridState,
                                       IntegrationSettings, PlantSnapshot, StepReport,
                                       relabel_torques)
-from biped_cosim.core.plant_checks import (EVENT_PROBE_S, CheckSettings, ContactSample,
-                                           assumption_margins, classify_landing,
+from biped_cosim.core.plant_checks import (BEHIND, EVENT_PROBE_S, CheckSettings,
+                                           ContactSample, assumption_margins, classify_landing,
                                            describe_violation, fall_reason, is_new_step,
-                                           min_margin, resolve_impact, sole_support,
+                                           just_lifted, min_margin, resolve_impact, sole_support,
                                            touchdown_witness, violated, violated_at_event,
                                            zmp_margin)
 from biped_cosim.core.robot import TORSO, RobotParameters
@@ -296,7 +296,7 @@ class HandDerivedBackend:
         if phase == SINGLE_SUPPORT:
             def guard(t, x):
                 return self._touchdown_witness(self._sample_vector(phase, x), s.stance_ankle,
-                                               s.front_lift_x)
+                                               s.front_lift_x, just_lifted(s.rear_lift_time, t))
         else:
             def guard(t, x):
                 return float(self._sample_vector(phase, x)[_F_STANCE + 1])
@@ -372,17 +372,18 @@ class HandDerivedBackend:
 
     def touchdown_guard(self, s: HybridState) -> float:
         """The touchdown witness at single-support state s (m): the swing sole's clearance above
-        the terrain under it, +1 while not armed (swing ankle not ahead of the stance ankle)."""
+        the terrain under it (`plant_checks.touchdown_witness`)."""
         self._prepare(s, self._torso_torque)
         return self._touchdown_witness(
             self._sample_vector(SINGLE_SUPPORT, np.r_[s.theta, s.theta_dot]), s.stance_ankle,
-            s.front_lift_x)
+            s.front_lift_x, just_lifted(s.rear_lift_time, s.time))
 
-    def _touchdown_witness(self, vector, stance_ankle, front_lift_x=None) -> float:
+    def _touchdown_witness(self, vector, stance_ankle, front_lift_x=None,
+                           lifted: bool = False) -> float:
         ankle_x = stance_ankle[0] + vector[_ANKLE_W]
         ankle_z = stance_ankle[1] + vector[_ANKLE_W + 1]
         return touchdown_witness(self.terrain, self.checks, self.foot_length, stance_ankle[0],
-                                 ankle_x, ankle_z, front_lift_x)
+                                 ankle_x, ankle_z, front_lift_x, lifted)
 
     def _touchdown(self, s: HybridState, report: StepReport) -> HybridState:
         vector = self._sample_vector(SINGLE_SUPPORT, np.r_[s.theta, s.theta_dot])
@@ -427,7 +428,7 @@ class HandDerivedBackend:
             f"{impulse[1]:.4g}) N.s"))
         s = s.evolve(theta_dot=tuple(outcome.theta_dot_plus), phase=DOUBLE_SUPPORT,
                      step_count=s.step_count + (1 if counts else 0), stairs_ascended=ascended,
-                     stairs_descended=descended, front_lift_x=None)
+                     stairs_descended=descended, front_lift_x=None, rear_lift_time=None)
         if not outcome.released:
             return self._hold_touchdown_torques(s)
         s = self._lift_off(s, keep_torques=False)
@@ -457,7 +458,8 @@ class HandDerivedBackend:
         torques = s.torques if keep_torques else relabel_torques(s.torques)
         self._cache_key = None
         return s.evolve(theta=tuple(theta), theta_dot=tuple(theta_dot), phase=SINGLE_SUPPORT,
-                        stance_leg=1 - s.stance_leg, stance_ankle=front, torques=torques)
+                        stance_leg=1 - s.stance_leg, stance_ankle=front, torques=torques,
+                        rear_lift_time=float(s.time))
 
     def _impact(self, theta, theta_dot_minus, released_foot: str = "rear foot"):
         """The plastic impact at (theta, theta_dot-) with the stance foot pinned, or released where
@@ -472,21 +474,20 @@ class HandDerivedBackend:
         return outcome, stance
 
     def _relanding(self, s: HybridState, ankle, landing, report: StepReport) -> HybridState:
-        """Unilateral: a released rear foot comes back down behind the stance foot (not a step),
-        at `ankle` with the velocity `landing` (m, m/s).
+        """The swing foot comes down behind the stance foot (a step back, or a released rear foot;
+        not a step), at `ankle` with the velocity `landing` (m, m/s).
         Its landing must rest on its tread; the plastic impact with the stance foot pinned, or
         released where the ground would pull it (`resolve_impact`); then the re-landed foot is the
         rear (stance) foot again: double support, or single support on it if the other left."""
         reason = classify_landing(self.terrain, ankle, self.foot_length,
                                   self.checks.penetration_tolerance, self.checks.min_sole_on_tread)
         if reason is not None:
-            return self._fall(s, f"released rear foot came back down: {reason} at t={s.time:.4f} s",
-                              report)
+            return self._fall(s, f"{BEHIND}: {reason} at t={s.time:.4f} s", report)
         outcome, _ = self._impact(np.array(s.theta), np.array(s.theta_dot),
                                   released_foot="front foot")
         if outcome.violation is not None:
-            return self._fall(s, f"released rear foot came back down: {outcome.violation} at "
-                              f"x={ankle[0]:.4f} m, t={s.time:.4f} s", report)
+            return self._fall(s, f"{BEHIND}: {outcome.violation} at x={ankle[0]:.4f} m, "
+                              f"t={s.time:.4f} s", report)
         s = s.evolve(theta_dot=tuple(outcome.theta_dot_plus))
         rear = (float(ankle[0]), self.terrain.tread_at(ankle[0]).z)
         theta_r, theta_dot_r = relabel(np.array(s.theta), np.array(s.theta_dot))
@@ -494,11 +495,11 @@ class HandDerivedBackend:
         s = s.evolve(theta=tuple(theta_r), theta_dot=tuple(theta_dot_r), stance_ankle=rear,
                      stance_leg=1 - s.stance_leg, torques=relabel_torques(s.torques),
                      phase=SINGLE_SUPPORT if outcome.released else DOUBLE_SUPPORT,
-                     front_lift_x=lifted)
+                     front_lift_x=lifted, rear_lift_time=None)
         self._cache_key = None
         report.events.append(HybridEvent(
-            s.time, "relanding_rear", f"the released rear foot came back down at x={rear[0]:.4f} "
-            f"m, landing at ({landing[0]:.3g}, {landing[1]:.3g}) m/s, impulse "
+            s.time, "relanding_rear", f"the {BEHIND} at x={rear[0]:.4f} m, landing at "
+            f"({landing[0]:.3g}, {landing[1]:.3g}) m/s, impulse "
             f"({outcome.front_impulse[0]:.4g}, {outcome.front_impulse[1]:.4g}) N.s"
             + ("; the front foot left the ground" if outcome.released else "; double support")))
         return s

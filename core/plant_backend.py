@@ -77,6 +77,9 @@ class HybridState:
     #: touchdown less than a foot length from it is that foot coming back
     #: (`plant_checks.is_new_step`)
     front_lift_x: float | None = None
+    #: time (s) of the last rear-foot lift-off, None after a touchdown: shortly after it the
+    #: touchdown witness behind the stance ankle is offset (`plant_checks.touchdown_witness`)
+    rear_lift_time: float | None = None
 
     def evolve(self, **changes) -> "HybridState":
         return replace(self, **changes)

@@ -422,21 +422,35 @@ def resolve_impact(pinned, release, settings: CheckSettings,
                          violation)
 
 
+#: the words of a touchdown behind the stance ankle (events, fall reasons; plant.FALL_CODES)
+BEHIND = "swing foot came down behind the stance foot"
+#: s: after a rear-foot lift-off the touchdown witness behind the stance ankle is offset this long
+LIFT_OFF_GRACE_S = 0.05
+
+
 def touchdown_witness(terrain: Terrain, checks: CheckSettings, foot_length: float, stance_x: float,
-                      ankle_x: float, ankle_z: float, front_lift_x: float | None = None) -> float:
-    """The swing sole's clearance above the terrain under it (m), armed once the swing ankle is
-    ahead of the stance ankle (+1 before). Unilateral contacts also arm it behind the stance ankle
-    (a released rear foot coming back down) and keep it for a front foot that left the ground in
-    place (`front_lift_x`, `is_new_step`), both offset by half the penetration tolerance so that a
-    foot that left at zero clearance does not trigger it at once, nor escape it by round-off."""
+                      ankle_x: float, ankle_z: float, front_lift_x: float | None = None,
+                      just_lifted: bool = False) -> float:
+    """The swing sole's clearance above the terrain under it (m). Ahead of the stance ankle: a
+    step; behind it: a step back, or a released rear foot coming back down (unilateral contacts).
+    Offset by half the penetration tolerance where a foot left the ground at zero clearance, so
+    that it does not trigger the guard at once, nor escape it by round-off: behind the stance
+    ankle with unilateral contacts, or for `LIFT_OFF_GRACE_S` after a rear-foot lift-off
+    (`just_lifted`), and for a front foot that left the ground in place (`front_lift_x`,
+    `is_new_step`). A step back lands at zero clearance."""
     height = terrain.max_height(ankle_x, ankle_x + foot_length)
     if ankle_x > stance_x:
-        if checks.unilateral and not is_new_step(front_lift_x, ankle_x, foot_length):
-            return float(ankle_z - height + 0.5 * checks.penetration_tolerance)
-        return float(ankle_z - height)
-    if checks.unilateral:
+        left_here = checks.unilateral and not is_new_step(front_lift_x, ankle_x, foot_length)
+    else:
+        left_here = checks.unilateral or just_lifted
+    if left_here:
         return float(ankle_z - height + 0.5 * checks.penetration_tolerance)
-    return 1.0
+    return float(ankle_z - height)
+
+
+def just_lifted(rear_lift_time: float | None, t: float) -> bool:
+    """Within `LIFT_OFF_GRACE_S` after the rear foot's lift-off at `rear_lift_time` (s)."""
+    return rear_lift_time is not None and t - rear_lift_time < LIFT_OFF_GRACE_S
 
 
 def is_new_step(front_lift_x: float | None, ankle_x: float, foot_length: float) -> bool:

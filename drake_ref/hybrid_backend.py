@@ -139,7 +139,7 @@ class DrakeBackend:
                           stairs_ascended=int(state.stairs_ascended),
                           stairs_descended=int(state.stairs_descended),
                           fallen=bool(state.fallen), fall_reason=str(state.fall_reason),
-                          front_lift_x=state.front_lift_x)
+                          front_lift_x=state.front_lift_x, rear_lift_time=state.rear_lift_time)
         self.system.set_hybrid_state(self.context, state.time, state.theta, state.theta_dot,
                                      state.stance_ankle, mode)
 
@@ -156,7 +156,7 @@ class DrakeBackend:
             torques=tuple(float(v) for v in mode.torques), step_count=mode.step_count,
             stairs_ascended=mode.stairs_ascended, stairs_descended=mode.stairs_descended,
             fallen=bool(mode.fallen), fall_reason=mode.fall_reason,
-            front_lift_x=mode.front_lift_x)
+            front_lift_x=mode.front_lift_x, rear_lift_time=mode.rear_lift_time)
 
     def advance(self, t0: float, h: float, u, external_torso_torque: float,
                 lift_off_request: bool, touchdown_torques=None) -> StepReport:

@@ -76,10 +76,10 @@ from pydrake.systems.framework import (BasicVector, EventStatus, LeafSystem,
 
 from biped_cosim.core.plant_backend import (DOUBLE_SUPPORT, SINGLE_SUPPORT, HybridEvent,
                                       relabel_torques)
-from biped_cosim.core.plant_checks import (EVENT_PROBE_S, CheckSettings, ContactSample,
-                                           assumption_margins, classify_landing,
+from biped_cosim.core.plant_checks import (BEHIND, EVENT_PROBE_S, CheckSettings,
+                                           ContactSample, assumption_margins, classify_landing,
                                            describe_violation, fall_reason, is_new_step,
-                                           min_margin, resolve_impact, sole_support,
+                                           just_lifted, min_margin, resolve_impact, sole_support,
                                            touchdown_witness, violated, violated_at_event)
 from biped_cosim.core.terrain import Terrain
 from biped_cosim.drake_ref import coordinates
@@ -135,6 +135,7 @@ class HybridMode:
     fall_reason: str = ""
     events: tuple[HybridEvent, ...] = ()
     front_lift_x: float | None = None   # biped_cosim.core.plant_backend.HybridState.front_lift_x
+    rear_lift_time: float | None = None  # biped_cosim.core.plant_backend.HybridState.rear_lift_time
 
 
 @dataclass(frozen=True)
@@ -473,7 +474,9 @@ class DrakeHybridBiped(LeafSystem):
         ankle = stance + self.swing_ankle_offset(theta)
         return touchdown_witness(self.terrain, self.checks, self.foot_length, float(stance[0]),
                                  float(ankle[0]), float(ankle[1]),
-                                 self.get_mode(context).front_lift_x)
+                                 self.get_mode(context).front_lift_x,
+                                 just_lifted(self.get_mode(context).rear_lift_time,
+                                             float(context.get_time())))
 
     def rear_normal_force(self, context) -> float:
         """The ground's normal force on the rear (stance) foot in double support (N)."""
@@ -616,7 +619,7 @@ class DrakeHybridBiped(LeafSystem):
         working.theta_dot = np.array(outcome.theta_dot_plus)
         working.mode = replace(
             mode, phase=DOUBLE_SUPPORT, step_count=mode.step_count + (1 if counts else 0),
-            front_lift_x=None,
+            front_lift_x=None, rear_lift_time=None,
             stairs_ascended=mode.stairs_ascended + (1 if counts and new_z > old_z + 1e-9 else 0),
             stairs_descended=mode.stairs_descended + (1 if counts and new_z < old_z - 1e-9 else 0))
         if outcome.released:
@@ -647,18 +650,17 @@ class DrakeHybridBiped(LeafSystem):
         return outcome
 
     def _relanding(self, working: _Working, ankle, landing) -> None:
-        """Unilateral: the released rear foot came back down behind the stance foot (see the hand
-        backend's `_relanding`): impact, then the re-landed foot is the rear (stance) foot again."""
+        """The swing foot came down behind the stance foot (see the hand backend's `_relanding`):
+        impact, then the landed foot is the rear (stance) foot."""
         reason = classify_landing(self.terrain, ankle, self.foot_length,
                                   self.checks.penetration_tolerance, self.checks.min_sole_on_tread)
         if reason is not None:
-            self._fall(working, f"released rear foot came back down: {reason} at "
-                       f"t={working.time:.4f} s")
+            self._fall(working, f"{BEHIND}: {reason} at t={working.time:.4f} s")
             return
         outcome = self.unilateral_impact(working.theta, working.theta_dot, "front foot")
         if outcome.violation is not None:
-            self._fall(working, f"released rear foot came back down: {outcome.violation} at "
-                       f"x={ankle[0]:.4f} m, t={working.time:.4f} s")
+            self._fall(working, f"{BEHIND}: {outcome.violation} at x={ankle[0]:.4f} m, "
+                       f"t={working.time:.4f} s")
             return
         rear_x = float(ankle[0])
         old_stance_x = float(working.stance_ankle[0])
@@ -669,10 +671,11 @@ class DrakeHybridBiped(LeafSystem):
         working.mode = replace(mode, stance_leg=1 - mode.stance_leg,
                                torques=tuple(relabel_torques(mode.torques)),
                                phase=SINGLE_SUPPORT if outcome.released else DOUBLE_SUPPORT,
-                               front_lift_x=old_stance_x if outcome.released else mode.front_lift_x)
+                               front_lift_x=old_stance_x if outcome.released else mode.front_lift_x,
+                               rear_lift_time=None)
         working.new_events.append(HybridEvent(
-            working.time, "relanding_rear", f"the released rear foot came back down at "
-            f"x={rear_x:.4f} m, landing at ({landing[0]:.3g}, {landing[1]:.3g}) m/s, impulse "
+            working.time, "relanding_rear", f"the {BEHIND} at x={rear_x:.4f} m, landing at "
+            f"({landing[0]:.3g}, {landing[1]:.3g}) m/s, impulse "
             f"({outcome.front_impulse[0]:.4g}, {outcome.front_impulse[1]:.4g}) N.s"
             + ("; the front foot left the ground" if outcome.released else "; double support")))
 
@@ -697,7 +700,7 @@ class DrakeHybridBiped(LeafSystem):
         mode = working.mode
         torques = mode.torques if keep_torques else relabel_torques(mode.torques)
         working.mode = replace(mode, phase=SINGLE_SUPPORT, stance_leg=1 - mode.stance_leg,
-                               torques=tuple(torques))
+                               torques=tuple(torques), rear_lift_time=float(working.time))
 
     def _check_requested_lift_off(self, working: _Working) -> None:
         """A requested lift-off must not press the lifted foot into the ground."""

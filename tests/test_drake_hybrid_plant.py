@@ -88,11 +88,16 @@ def test_touchdown_guard_measures_from_the_tread_under_the_sole():
     assert stairs.touchdown_guard(above) == pytest.approx(0.05, abs=1e-12)
 
 
-def test_touchdown_guard_is_disarmed_behind_the_stance_foot(system):
+def test_touchdown_guard_behind_the_stance_foot_is_the_clearance(system):
+    """A step back: behind the stance ankle the guard is the sole's clearance, offset by half the
+    penetration slack just after a rear-foot lift-off."""
     behind = POSTURE[::-1].copy()  # the swing ankle 0.28 m behind the stance ankle
-    context = make_context(system, behind, np.zeros(5), (0.0, -0.05))  # and 5 cm under the ground
+    context = make_context(system, behind, np.zeros(5), (0.0, 0.01))  # and 1 cm above the ground
     assert system.swing_ankle_offset(behind)[0] == pytest.approx(-FEET_APART, abs=1e-12)
-    assert system.touchdown_guard(context) > 0.0
+    assert system.touchdown_guard(context) == pytest.approx(0.01, abs=1e-12)
+    context = make_context(system, behind, np.zeros(5), (0.0, 0.01), HybridMode(rear_lift_time=0.0))
+    tolerance = CheckSettings().penetration_tolerance
+    assert system.touchdown_guard(context) == pytest.approx(0.01 + 0.5 * tolerance, abs=1e-12)
 
 
 # -- the impact ---------------------------------------------------------------------------------

@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from biped_cosim.core.plant_checks import LIFT_OFF_GRACE_S
 from biped_cosim.components.reference_gait import walk
 from plant_situations import (MODEL, angular_momentum_about, dsp_torques, make_plant, recording,
                               set_torques, single_support_plant, theta_dot_of, theta_of)
@@ -227,9 +228,16 @@ def test_touchdown_guard_sign_above_below_and_behind():
         plant, _ = single_support_plant(swing_at=(0.25, height), swing_velocity=(0.0, 0.0))
         value = plant.backend.touchdown_guard(plant.hybrid_state)
         assert value == pytest.approx(height, abs=1e-12) and np.sign(value) == sign
+    # behind the stance foot (a step back) the clearance itself; offset by half the slack for
+    # LIFT_OFF_GRACE_S after a rear-foot lift-off (a foot that left at zero clearance)
     plant, _ = single_support_plant(swing_at=(-0.25, -0.00005), swing_velocity=(0.0, 0.0),
                                     impact_model="paper")
-    assert plant.backend.touchdown_guard(plant.hybrid_state) == 1.0      # not armed behind
+    state = plant.hybrid_state
+    assert plant.backend.touchdown_guard(state) == pytest.approx(-0.00005, abs=1e-12)
+    lifted = state.evolve(rear_lift_time=state.time - 0.5 * LIFT_OFF_GRACE_S)
+    assert plant.backend.touchdown_guard(lifted) == pytest.approx(0.0, abs=1e-12)
+    late = state.evolve(rear_lift_time=state.time - LIFT_OFF_GRACE_S)
+    assert plant.backend.touchdown_guard(late) == pytest.approx(-0.00005, abs=1e-12)
     # unilateral: armed behind too (a released rear foot re-landing), half the slack below
     plant, _ = single_support_plant(swing_at=(-0.25, 0.001), swing_velocity=(0.0, 0.0))
     assert plant.backend.touchdown_guard(plant.hybrid_state) == pytest.approx(0.001 + 5e-5,

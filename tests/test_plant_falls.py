@@ -183,15 +183,22 @@ def test_a_non_finite_state_is_reported_as_a_numerical_failure_not_propagated():
     assert "not finite" in out["fall_reason"]
 
 
-def test_the_swing_foot_dipping_into_the_tread_behind_the_stance_foot_is_a_fall():
-    # just lifted behind the stance foot but moving down: no step, the sole goes into the ground
-    plant, u = single_support_plant(swing_at=(-0.25, 0.00005), swing_velocity=(0.0, -0.1),
-                                    impact_model="paper")
-    reason = fall_after(plant, u)
-    # the sole and the shank's lower end (the same ankle) go in together; either is named
-    assert ("swing foot" in reason or "swing shank" in reason) and "tread at z=0.0000" in reason
-    t = float(reason.rsplit("t=", 1)[1].split()[0])
-    assert 0.001 < t < 0.002          # 0.15 mm at 0.1 m/s
+@pytest.mark.parametrize("backend", ["hand", "drake"])
+def test_the_swing_foot_coming_down_behind_the_stance_foot_is_a_step_back(backend):
+    # the swing foot 1 mm above the tread, 0.25 m behind the stance foot, moving down: no fall, a
+    # touchdown there (map (4)), then double support with the landed foot as the rear (stance)
+    # foot: the labels are exchanged and the stance ankle moves back to it
+    plant, u = single_support_plant(swing_at=(-0.25, 0.001), swing_velocity=(0.0, -0.1),
+                                    impact_model="paper", backend=backend)
+    stance_x = plant.hybrid_state.stance_ankle[0]
+    set_torques(plant, u)
+    plant.do_step(0.0, 0.03)
+    out = plant.get_outputs()
+    assert not out["fallen"], out["fall_reason"]
+    state = plant.hybrid_state
+    assert state.phase == 1 and state.stance_leg == 1
+    assert state.stance_ankle[0] == pytest.approx(stance_x - 0.25, abs=1e-3)
+    assert state.step_count == 0  # a step back is not a step
 
 
 def test_a_margin_that_jumps_at_the_event_is_named_from_just_after_it():

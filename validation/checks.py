@@ -255,8 +255,9 @@ def iter_checks(include_contact=True, include_hybrid=True):
         yield check_contact_impact_unilateral()
     if include_hybrid:
         yield check_hybrid_trajectory()
-        from biped_cosim.validation.hybrid import compare_unilateral_transitions
+        from biped_cosim.validation.hybrid import compare_step_back, compare_unilateral_transitions
         yield compare_unilateral_transitions()
+        yield compare_step_back()
 
 
 def all_checks(include_contact=True, include_hybrid=True) -> list[CheckResult]:

@@ -247,3 +247,54 @@ def compare_unilateral_transitions() -> CheckResult:
             "discrete_mismatches": figures["discrete_mismatches"][:10],
         }
     return CheckResult("hybrid_unilateral", float(worst), STATE_TOLERANCE, passed, details)
+
+
+#: The step back's start (plant frame, m, m/s): the swing ankle 0.25 m behind the stance ankle and
+#: 1 cm above the ground, coming down at 0.3 m/s; the hip 5 cm ahead of the ankle, 0.97 m up.
+STEP_BACK_SWING = ((-0.25, 0.01), (0.0, -0.3))
+STEP_BACK_STEPS = 4
+
+
+def step_back_inputs() -> tuple[dict, list]:
+    """(plant parameters, replayed inputs) of the step back: single support, the torques that keep
+    the stance leg and torso still and press the swing foot down at 3 m/s^2, held throughout."""
+    from biped_cosim.components.plant import standing_posture
+    from biped_cosim.core.biped_model import BipedModel
+
+    model = BipedModel()
+    (x, z), velocity = STEP_BACK_SWING
+    theta = np.array(standing_posture(x, 0.05, 0.97, front_z=z))
+    jacobian = model.swing_ankle_jacobian(theta)
+    theta_dot = np.zeros(5)
+    theta_dot[3:] = np.linalg.solve(jacobian[:, 3:], np.asarray(velocity, float))
+    theta_ddot = np.zeros(5)
+    theta_ddot[3:] = np.linalg.solve(jacobian[:, 3:], np.array([0.0, -3.0])
+                                     - model.swing_ankle_jdot_v(theta, theta_dot))
+    u = model.inverse_dynamics(theta, theta_dot, theta_ddot)
+    parameters = dict(initial_phase="single", initial_theta=tuple(float(v) for v in theta),
+                      initial_theta_dot=tuple(float(v) for v in theta_dot), impact_model="paper")
+    return parameters, [(tuple(float(v) for v in u), False)] * STEP_BACK_STEPS
+
+
+def compare_step_back() -> CheckResult:
+    """`hybrid_step_back`: the hand and Drake plants through a step back (docs/nmpc.md 4g): a
+    swing foot coming down behind the stance foot, map (4), double support on the landed foot
+    (the labels exchanged), under map (4) contacts. Same events in the same order, times within
+    EVENT_TIME_TOLERANCE, states within STATE_TOLERANCE, the same discrete state."""
+    parameters, inputs = step_back_inputs()
+    hand = run_plant("hand", STEP_BACK_STEPS, inputs=inputs, parameters=parameters)
+    drake = run_plant("drake", STEP_BACK_STEPS, inputs=inputs, parameters=parameters)
+    figures = compare_records(hand, drake)
+    kinds = [e.kind for e in hand["events"]]
+    landed = "relanding_rear" in kinds
+    ok = bool(landed and np.isfinite(figures["state_error"])
+              and figures["state_error"] <= STATE_TOLERANCE and figures["same_events"]
+              and figures["event_time_error"] <= EVENT_TIME_TOLERANCE
+              and not figures["discrete_mismatches"])
+    details = {"parameters": parameters, "macro_steps": STEP_BACK_STEPS, "landed": landed,
+               "event_time_error_s": figures["event_time_error"],
+               "events_hand": [(e.kind, e.time) for e in hand["events"]],
+               "events_drake": [(e.kind, e.time) for e in drake["events"]],
+               "discrete_mismatches": figures["discrete_mismatches"][:10]}
+    return CheckResult("hybrid_step_back", float(figures["state_error"]), STATE_TOLERANCE, ok,
+                       details)

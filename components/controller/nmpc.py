@@ -24,7 +24,7 @@ from biped_cosim.components.controller.delay import OneStepPredictor
 from biped_cosim.components.controller.lift_off import DoubleSupportState, lift_off_requested
 from biped_cosim.components.controller.ocp import DOUBLE_SUPPORT, LAYOUT, SINGLE_SUPPORT, PhaseOcp
 from biped_cosim.components.controller.touchdown import touchdown_maps
-from biped_cosim.components.controller.settings import NmpcSettings
+from biped_cosim.components.controller.settings import FRONT_MIN_FORCE_FRACTION, NmpcSettings
 from biped_cosim.components.controller.solver import (STATUS_FAILED, STATUS_LATE,
                                                       STATUS_NOT_CONVERGED, STATUS_OK,
                                                       make_solver)
@@ -56,6 +56,10 @@ MAX_SOLVE_MS = 1000.0
 #: planned)
 TOUCHDOWN_TORQUE_HEIGHT_M = 0.05
 TOUCHDOWN_NEAR_M = 0.02
+#: double support after a step back or while the COM moves back: the front foot's least normal
+#: force / weight (instead of settings.FRONT_MIN_FORCE_FRACTION), so that the CoP can go back
+#: nearly to the rear heel
+FRONT_RELIEVED_FORCE_FRACTION = 0.05
 
 
 @dataclass
@@ -151,11 +155,19 @@ class Nmpc:
             destination = self._destination(theta, theta_dot, reading, points)
         terrain = self.terrain.parameters(reading, swing_start_z, points["hip"][1], front_z,
                                           destination)
+        offset = -FOOTHOLD_OFFSET_M if destination == "behind" else self.foothold_offset_m
         terrain.update(v_ref=COM_VELOCITY_REFERENCE_MPS, w_v=st.com_velocity_weight,
-                       w_f=st.foothold_weight, xi_offset=self.foothold_offset_m,
+                       w_f=st.foothold_weight, xi_offset=offset,
                        w_td=st.foothold_weight, lift_flag=0.0, td_enable=1.0)
         if phase == SINGLE_SUPPORT:
             terrain["lift_flag"] = self._lift_flag(theta, theta_dot, reading)
+        if destination == "behind":  # a step back: the step, not the COM's progress, comes first
+            terrain["v_ref"] = 0.0
+        moving_back = float(self.model.com_velocity(theta, theta_dot)[0]) < 0.0
+        if phase == DOUBLE_SUPPORT and (self.memory.get("stepped_back") or moving_back):
+            # after a step back (the front foot is the old stance foot) or while the COM moves
+            # back, the front foot need not stay loaded: the CoP may go back to the rear heel
+            terrain["front_relief"] = FRONT_MIN_FORCE_FRACTION - FRONT_RELIEVED_FORCE_FRACTION
         if (phase == SINGLE_SUPPORT and st.stair_swing_rules
                 and terrain["dest_z"] < -1e-3 and terrain["corner1_z"] > NO_CORNER_Z + 1.0
                 and min(points["ankle_swing"][0], points["knee_swing"][0])
@@ -199,8 +211,15 @@ class Nmpc:
         (a destination that changes mid-swing moves y0 and H_m of (12)-(13) under the foot), except
         while a higher tread is ahead and the heel is behind the stance ankle (the capture point
         grows as the COM speeds up after lift-off); it only moves on to the next tread once the heel
-        is past the stance tread's window."""
+        is past the stance tread's window. A step back ("behind", `_steps_back`) is chosen at any
+        time of the swing and kept until the touchdown."""
         mem = self.memory
+        capture_x = self._capture_point_x(theta, theta_dot, points)
+        if self._steps_back(reading, capture_x) or (
+                mem.get("destination") == "behind" and mem.get("destination_stance")
+                == reading.stance_x):
+            mem["destination"], mem["destination_stance"] = "behind", reading.stance_x
+            return "behind"
         kept = (mem.get("destination") is not None
                 and mem.get("destination_stance") == reading.stance_x)
         if kept and reading.ahead_z > reading.stance_z + 1e-3 and points["ankle_swing"][0] <= 0.0:
@@ -210,13 +229,29 @@ class Nmpc:
             if mem["destination"] == "here" and points["ankle_swing"][0] > high:
                 mem["destination"] = "ahead"  # already past the stance tread's window
             return mem["destination"]
-        com = points["com"]
-        com_vx = float(self.model.com_velocity(theta, theta_dot)[0])
-        omega = np.sqrt(self.robot.gravity_mps2 / max(float(com[1]), 0.3))
-        target = float(com[0]) + com_vx / omega + self.foothold_offset_m
+        target = capture_x + self.foothold_offset_m
         mem["destination"] = self.terrain.choose_destination(reading, target)
         mem["destination_stance"] = reading.stance_x
         return mem["destination"]
+
+    def _capture_point_x(self, theta, theta_dot, points) -> float:
+        """The COM's instantaneous capture point x + xdot / omega, omega = sqrt(g / z_COM),
+        relative to the stance ankle (m)."""
+        com = points["com"]
+        com_vx = float(self.model.com_velocity(theta, theta_dot)[0])
+        omega = np.sqrt(self.robot.gravity_mps2 / max(float(com[1]), 0.3))
+        return float(com[0]) + com_vx / omega
+
+    def _steps_back(self, reading: StairReading, capture_x: float) -> bool:
+        """Step placement (foothold_weight > 0) steps back when the capture point is behind the
+        stance foot's rearmost CoP (its heel plus cop_margin_m), so that no stance torque can
+        bring the COM forward over the foot, and the stance tread has room behind the foot
+        (`TerrainView.step_back_window`). Pratt et al. 2006: the foot must go to the capture
+        point; behind the foot is where it is after a backward push."""
+        if self.settings.foothold_weight <= 0.0 or capture_x >= self.settings.cop_margin_m:
+            return False
+        low, high = self.terrain.step_back_window(reading)
+        return high >= low
 
     def _set_touchdown_maps(self, ocp, w, P, theta, theta_dot) -> None:
         """P's touchdown maps: at the measured state (node 0) and at w's prediction of node 1."""
@@ -251,12 +286,15 @@ class Nmpc:
             raise ValueError(f"phase must be 0 or 1, got {phase!r}")
         self.terrain.update(reading)
         if phase == SINGLE_SUPPORT:
+            mem["stepped_back"] = False
             out = self._solve(SINGLE_SUPPORT, theta, theta_dot, reading, model_p)
             heights = self._touchdown_heights(out, theta) if st.touchdown_torque else None
             if heights is not None:
                 self._add_touchdown_torque(out, theta, theta_dot, reading, model_p, heights)
             mem["solve_ms"].append(out.solve_ms)
             return out
+        if mem.get("destination") == "behind":  # this double support follows a step back
+            mem["destination"], mem["stepped_back"] = None, True
         out = self._solve(DOUBLE_SUPPORT, theta, theta_dot, reading, model_p)
         total_ms = out.solve_ms
         new_reading = self._reading_after_lift_off(theta, reading)
@@ -315,7 +353,8 @@ class Nmpc:
         ankle = self.model.points(theta)["ankle_swing"]
         dest_z = float(out.plan["P"][LAYOUT.slices["dest_z"]][0])
         now = float(ankle[1]) - dest_z
-        if ankle[0] <= 0.0 or now >= TOUCHDOWN_TORQUE_HEIGHT_M:
+        backward = float(out.plan["P"][LAYOUT.slices["direction"]][0]) < 0.0
+        if ankle[0] <= 0.0 or now >= TOUCHDOWN_TORQUE_HEIGHT_M or backward:
             return None
         then = float(self.model.points(np.asarray(out.plan["q"])[:, 1])["ankle_swing"][1]) - dest_z
         return (now, then) if then <= 0.0 or now < TOUCHDOWN_NEAR_M else None
@@ -449,7 +488,8 @@ class Nmpc:
         td_map = None
         if phase == SINGLE_SUPPORT and self._near_touchdown(theta, P, 0.02):
             td_map = np.asarray(P[LAYOUT.slices["touchdown"]])[:24]
-        u, changed = self.projection.project(u, theta, theta_dot, phase, lift, td_map)
+        u, changed = self.projection.project(u, theta, theta_dot, phase, lift, td_map,
+                                             float(P[LAYOUT.slices["front_relief"]][0]))
         self.memory["projections"] = self.memory.get("projections", 0) + int(changed)
         return u
 

@@ -163,7 +163,9 @@ class OcpConstruction:
             return u, cop - 0.5 * w_foot, cop
         # the rear foot stays loaded until it lifts off: its CoP -u1/Fz is defined only under a load
         self.stage("normal_force", fz / weight, REAR_MIN_FORCE_FRACTION, np.inf, k)
-        self.stage("front_normal_force", lam[1, k] / weight, FRONT_MIN_FORCE_FRACTION, np.inf, k)
+        # front_relief (after a step back, the front foot is the one that will leave) lowers it
+        self.stage("front_normal_force", lam[1, k] / weight + self.par["front_relief"],
+                   FRONT_MIN_FORCE_FRACTION, np.inf, k)
         mu_f = FRONT_FRICTION_COEFFICIENT
         self.stage("front_friction", ca.vertcat(mu_f * lam[1, k] - lam[0, k],
                                                 mu_f * lam[1, k] + lam[0, k]) / weight,
@@ -198,9 +200,10 @@ class OcpConstruction:
         x_COM + xdot_COM / omega, omega = sqrt(g / z_COM) (relative to the stance ankle): the
         capture point then moves forward. Written (x_cp Fz + u1) / weight >= 0, softened by the
         shaping slack rho of node max(k, 1): it cannot hold when the capture point is already
-        behind the heel's CoP limit."""
+        behind the heel's CoP limit, and is off during a step back (`direction` = -1)."""
         capture_point = self.ocp.capture_point(self.q[k], self.v[k], self.p)
-        self.add("capture_point", (capture_point * fz + u[0]) / self.weight
+        forward = 0.5 * (1.0 + self.par["direction"])  # off during a step back
+        self.add("capture_point", forward * (capture_point * fz + u[0]) / self.weight
                  + self.rho[max(k, 1) - 1], 0.0, np.inf, k, soft=True)
 
     def interval_end(self, k: int, u) -> None:
@@ -233,7 +236,8 @@ class OcpConstruction:
         if self.double:
             self.add("end_closure", self.model.swing_ankle_jacobian(q[1], p) @ acc_end
                      + self.model.swing_ankle_jdot_v(q[1], v[1], p), 0.0, 0.0, 0)
-            self.add("front_normal_force_end", lam_end[1] / weight + self.sigma[0],
+            self.add("front_normal_force_end", lam_end[1] / weight + self.par["front_relief"]
+                     + self.sigma[0],
                      FRONT_MIN_FORCE_FRACTION, np.inf, 0, soft=True)
             mu_f = FRONT_FRICTION_COEFFICIENT
             self.add("front_friction_end", ca.vertcat(mu_f * lam_end[1] - lam_end[0],
@@ -289,7 +293,9 @@ class OcpConstruction:
         heel = self.model.points(qn, self.p)[:, 4]
         height = heel[1] - par["dest_z"]
         ramp = 0.5 * (1.0 + ca.tanh((height - 0.015) / 0.005))  # 0 below ~1 cm, 1 above ~2 cm
-        active = par["td_enable"] * logistic(heel[0], SWITCH_WIDTH_M) * (1.0 - ramp)
+        # ahead of the stance ankle; behind it for a step back (the same pinned impact (4))
+        active = (par["td_enable"] * logistic(par["direction"] * heel[0], SWITCH_WIDTH_M)
+                  * (1.0 - ramp))
         # relaxed by up to 3 weight units when inactive, quadratically (tight once active); node 0
         # (linear in u_0) has its own slack with a 10x heavier penalty, node 1 uses sigma_1
         off = 3.0 * (1.0 - active) ** 2 + sig
@@ -331,7 +337,9 @@ class OcpConstruction:
         slack = ca.vertcat(sig, sig, self.tau[k - 1], sig, sig)  # the torso's own
         self.add("joint_low", q[k] - self.theta_low + slack, 0.0, np.inf, k, soft=True)
         self.add("joint_high", self.theta_high - q[k] + slack, 0.0, np.inf, k, soft=True)
-        self.add("com_vx", com_vx - st.com_velocity_min_mps + rho, 0.0, np.inf, k, soft=True)
+        forward = 0.5 * (1.0 + par["direction"])  # (9) is off during a step back
+        self.add("com_vx", forward * (com_vx - st.com_velocity_min_mps) + rho, 0.0, np.inf, k,
+                 soft=True)
         hip = points[:, 1]
         self.add("hip_band", ca.vertcat(hip[1] - par["hip_low"], par["hip_high"] - hip[1]) + rho,
                  0.0, np.inf, k, soft=True)
@@ -368,7 +376,8 @@ class OcpConstruction:
         if self.double:
             return
         ahead, height = foothold
-        if k == self.N:  # the heel should be at (or ahead of) its target at the horizon's end
+        ahead = par["direction"] * ahead  # a step back: how far the heel is behind its target
+        if k == self.N:  # the heel should be at (or past) its target at the horizon's end
             self.progress.append(ca.sqrt(par["w_f"]) * smooth_max(-ahead, 0.0, SMOOTHING_M))
         # touchdown: t_k >= the heel's height above the destination once past the target
         past_target = logistic(ahead, SWITCH_WIDTH_M)

@@ -27,6 +27,8 @@ TERRAIN_NAMES = (
     "x_switch",  # where the lift and landing halves of (12)-(13) switch (0: the stance ankle x_b)
     "swing_v_floor",  # (12) uses max(v_COM, this) (descending; 0: the paper's (12))
     "swing_room",  # descending: (12)'s lower bound fades over this distance before the window's end
+    "direction",  # +1: the swing steps forward; -1: a step back, (12)-(13) and the landing mirrored
+    "front_relief",  # double support: the front foot's least load is lowered by this (/ weight)
 )
 
 

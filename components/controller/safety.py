@@ -49,8 +49,10 @@ class TorqueProjection:
         return self._qp[rows]
 
     def rows(self, theta, theta_dot, phase: int, lift_flag: bool,
-             touchdown_map: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
-        """(A, b) with the constraints written A u >= b (N, N m units scaled by the weight)."""
+             touchdown_map: np.ndarray | None,
+             front_relief: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+        """(A, b) with the constraints written A u >= b (N, N m units scaled by the weight);
+        `front_relief`: the OCP's (the front foot's least load lowered by it, / weight)."""
         st = self.settings
         model = self.model
         W = self.weight
@@ -91,7 +93,7 @@ class TorqueProjection:
         ge(mu * fz_u + fx_u, mu * fz_0 + fx_0, 0.0)
         if phase == 1:
             ge(fz_u, fz_0, REAR_MIN_FORCE_FRACTION * W)
-            ge(lam_u[1], lam_0[1], FRONT_MIN_FORCE_FRACTION * W)
+            ge(lam_u[1], lam_0[1], (FRONT_MIN_FORCE_FRACTION - front_relief) * W)
             mu_f = FRONT_FRICTION_COEFFICIENT
             ge(mu_f * lam_u[1] - lam_u[0], mu_f * lam_0[1] - lam_0[0], 0.0)
             ge(mu_f * lam_u[1] + lam_u[0], mu_f * lam_0[1] + lam_0[0], 0.0)
@@ -117,10 +119,11 @@ class TorqueProjection:
         return np.array(A), np.array(b)
 
     def project(self, u, theta, theta_dot, phase: int, lift_flag: bool = False,
-                touchdown_map: np.ndarray | None = None) -> tuple[np.ndarray, bool]:
+                touchdown_map: np.ndarray | None = None,
+                front_relief: float = 0.0) -> tuple[np.ndarray, bool]:
         """(u projected, whether it changed)."""
         u = np.asarray(u, dtype=float)
-        A, b = self.rows(theta, theta_dot, phase, lift_flag, touchdown_map)
+        A, b = self.rows(theta, theta_dot, phase, lift_flag, touchdown_map, front_relief)
         if np.all(A @ u >= b - 1e-9):
             return u, False
         qp = self._solver(A.shape[0])

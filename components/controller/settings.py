@@ -124,8 +124,8 @@ class NmpcSettings:
     capture_point_cop: bool = parameter_field(
         True, "", "single support: the stance foot's CoP stays behind the COM's capture point "
         "x + xdot / omega (omega = sqrt(g / z_COM)), so the capture point moves forward and the "
-        "COM cannot stall over the stance foot (the robot never steps back; Pratt et al. 2006, "
-        "Englsberger et al. 2015); a shaping row (docs/nmpc.md 4f); false: no such row (the paper)")
+        "COM cannot stall over the stance foot (Pratt et al. 2006, Englsberger et al. 2015); a "
+        "shaping row, off during a step back (docs/nmpc.md 4f, 4g); false: no such row (the paper)")
     com_velocity_weight: float = parameter_field(
         1.0e4, "s^2/m^2", "progress term: weight of (v_COM,x - v_ref)^2 at every node, v_ref = "
         "nmpc.COM_VELOCITY_REFERENCE_MPS (Herdt et al. 2010); 0 is the paper's cost (docs/nmpc.md: "
@@ -134,7 +134,8 @@ class NmpcSettings:
         1.0e4, "1/m^2", "step placement: weight of the swing heel's distance to its foothold "
         "target at the last node (the COM's capture point + nmpc.FOOTHOLD_OFFSET_M, on the sensed "
         "destination tread) and, in 1/m, of the linear pull down to that tread once the heel is "
-        "past the target; 0 is the paper's cost", 0.0)
+        "past the target; with a capture point behind the stance heel the step goes back, behind "
+        "it (docs/nmpc.md 4g); 0 is the paper's cost", 0.0)
     lift_off_rule: str = parameter_field(
         "capture_point", "", "when double support ends (lift_off.py): capture_point (the "
         "rear_force rule and the capture point ahead of the front ankle; stepping up, the "

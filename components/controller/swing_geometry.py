@@ -60,7 +60,8 @@ class SwingGeometry:
         the destination is `STEP_UP_M` above the lift half's y0 (a step up: the foot rises above
         the higher tread before it moves on).
         """
-        switch = logistic(x_e - terrain.get("x_switch", 0.0), SWITCH_WIDTH_M)
+        d = terrain.get("direction", 1.0)
+        switch = logistic(d * (x_e - terrain.get("x_switch", 0.0)), SWITCH_WIDTH_M)
         y0 = terrain["y_start"] + (terrain["dest_z"] - terrain["y_start"]) * switch
         low, s12 = self._sine_factor(y_e, y0, terrain["h_apex"])
         s12_horizontal = s12
@@ -84,6 +85,17 @@ class SwingGeometry:
         return (ca.fmin(terrain["dest_lo"] + 2 * margin, mid),
                 ca.fmax(terrain["dest_hi"] - w - 2 * margin, mid))
 
+    def over_destination(self, x_e, terrain):
+        """~1 once the heel x_e is over the destination tread from the side it comes from: past
+        dest_lo stepping forward; behind the heel window's high end stepping back (direction -1),
+        smooth (logistic)."""
+        if "direction" not in terrain:  # forward only
+            return logistic(x_e - terrain["dest_lo"], SWITCH_WIDTH_M)
+        d = terrain["direction"]
+        near = 0.5 * (1.0 + d) * terrain["dest_lo"] + 0.5 * (1.0 - d) * self.heel_window(
+            terrain)[1]
+        return logistic(d * (x_e - near), SWITCH_WIDTH_M)
+
     def velocity_envelopes(self, swing_ankle, swing_velocity, com_vx, terrain, to_target=None):
         """(12) and (13) as rows >= 0: [xdot - b_min v s, b_max v s - xdot, lift, landing, and the
         height cap y_e <= y0 + 1.4 (H_m - y0)]. `to_target` (m): how far the foothold target is
@@ -94,6 +106,9 @@ class SwingGeometry:
         ydot <= -delta sin(pi|x_e - x_b|) s, with x in metres as printed. The two halves switch by
         an additive relaxation weighted by a logistic of x_e - x_b; the landing bound itself is
         switched in (logistic) once the heel is over the destination tread.
+
+        A step back (`direction` = -1) mirrors x: the foot moves back within the envelope (12)
+        scaled by -v_COM, rises ahead of the stance ankle and comes down behind it.
         """
         st = self.settings
         x_e, y_e = swing_ankle[0], swing_ankle[1]
@@ -117,16 +132,17 @@ class SwingGeometry:
                               0.005, SMOOTHING_M)  # >= 2.5 mm
             fade = smooth_min(smooth_max(ahead / span, 0.0, 0.05), 1.0, 0.05)
             beta_min = beta_min * ca.if_else(room > 0.0, fade, 1.0)
-        horizontal_low = xdot - beta_min * speed * s12
-        horizontal_high = st.beta_max * speed * s12 - xdot
+        d = terrain.get("direction", 1.0)
+        horizontal_low = d * xdot - beta_min * d * speed * s12
+        horizontal_high = st.beta_max * d * speed * s12 - d * xdot
         # sin(pi |dx|) * sign as sin(pi dx): behind (dx < 0) the bound is +delta |sin|,
         # ahead -delta |sin|
-        bound = -st.delta * ca.sin(np.pi * x_e) * s_land
+        bound = -st.delta * ca.sin(np.pi * d * x_e) * s_land
         relax = 3.0  # m/s: switches a half off
-        lift = ydot + st.delta * ca.sin(np.pi * x_e) * s_lift + relax * switch
+        lift = ydot + st.delta * ca.sin(np.pi * d * x_e) * s_lift + relax * switch
         # the landing bound applies once the heel is over the destination tread (before, e.g. over
         # the stance tread when descending, the foot must first clear that tread's nose)
-        over_destination = logistic(x_e - terrain["dest_lo"], SWITCH_WIDTH_M)
+        over_destination = self.over_destination(x_e, terrain)
         landing = bound * over_destination - ydot + relax * (1.0 - switch)
         return ca.vertcat(horizontal_low, horizontal_high, lift, landing, cap)
 
@@ -143,7 +159,7 @@ class SwingGeometry:
         xdot, ydot = swing_velocity[0], swing_velocity[1]
         fraction = smooth_min(smooth_max((y_e - terrain["dest_z"]) / st.landing_funnel_height_m,
                                          0.0, 0.05), 1.0, 0.05)
-        over = logistic(x_e - terrain["dest_lo"], SWITCH_WIDTH_M)
+        over = self.over_destination(x_e, terrain)
         bound = (LANDING_FREE_SPEED_MPS * (1.0 - over * (1.0 - fraction))
                  + LANDING_VELOCITY_RATIO * smooth_max(-ydot, 0.0, eps))
         return ca.vertcat(bound - xdot, bound + xdot)

@@ -101,6 +101,16 @@ class TerrainView:
             ahead = (mid, mid)
         return {"here": (m, here_end - w - m), "ahead": ahead}
 
+    def step_back_window(self, reading: StairReading) -> tuple[float, float]:
+        """Heel positions (relative to the stance ankle) of a step back onto the stance tread: the
+        whole foot on it, `edge_margin_m` from its rear edge (-FAR when never sensed), and the heel
+        at least twice the margin behind the stance heel; empty (high < low) without room."""
+        m = self.settings.edge_margin_m
+        here = self.tread_below_end(reading.here_end_x, reading.here_z)
+        start = here.x_start if here is not None else -np.inf
+        low = float(np.clip(start - reading.stance_x, -FAR, FAR)) + 2 * m
+        return low, -2 * m
+
     def has_room_for_a_step(self, reading: StairReading) -> bool:
         """The stance tread has room for a step: a heel landing `LANDING_ROOM_M` ahead of the
         stance ankle keeps the whole foot on it (the default destination "here")."""
@@ -131,7 +141,8 @@ class TerrainView:
         `swing_start_z` is the (world) height of the tread the swing foot left, `hip_height` the
         present hip height above the stance ankle, `front_ankle_z` (double support) the front
         ankle's height above the stance ankle, `destination` the tread the swing foot aims at
-        ("here" or "ahead"; None: by `LANDING_ROOM_M`).
+        ("here" or "ahead"; "behind": a step back onto the stance tread, behind the stance foot;
+        None: by `LANDING_ROOM_M`).
         """
         st = self.settings
         x0, z0 = reading.stance_x, reading.stance_z
@@ -149,8 +160,11 @@ class TerrainView:
         # destination of the swing foot: the stance tread if it has room for a step, else the next
         if destination is None:
             destination = "here" if self.has_room_for_a_step(reading) else "ahead"
-        same_tread = destination == "here"
-        if same_tread:
+        same_tread = destination in ("here", "behind")
+        backward = destination == "behind"
+        if backward:  # the heel window (heel_window) is then step_back_window's
+            dest = (0.0, here_start, self.foot_length)
+        elif same_tread:
             dest = (0.0, 0.0, here_end)
         else:
             dest = (z_ahead, x_ahead, x_ahead_end)
@@ -161,7 +175,8 @@ class TerrainView:
         # y0 of the lift half of (12)-(13): the higher of the tread the swing foot left and the
         # stance tread (ascending, the foot must be above the stance tread before it moves on)
         y_start = max((swing_start_z - z0) if swing_start_z is not None else 0.0, 0.0)
-        corner1_z = 0.0 if z_prev < -1e-6 else NO_CORNER_Z
+        # (14) keeps a swing shank behind a corner: a step back meets no corner on its way
+        corner1_z = 0.0 if z_prev < -1e-6 and not backward else NO_CORNER_Z
         corner2_z = z_ahead if z_ahead > 1e-6 else NO_CORNER_Z
         if front_ankle_z is not None:  # (11) is a double-support constraint in the paper
             low = st.hip_height_min_m + min(0.0, front_ankle_z)
@@ -191,6 +206,7 @@ class TerrainView:
                          if descending else 0.0),
             "swing_v_floor": DESCENDING_SWING_SPEED_MPS if descending else 0.0,
             "swing_room": DESCENDING_SWING_ROOM_M if descending else 0.0,
+            "direction": -1.0 if backward else 1.0, "front_relief": 0.0,
         }
         for i, (z, lo, hi) in enumerate(obstacles, start=1):
             values.update({f"obs{i}_z": z, f"obs{i}_lo": lo, f"obs{i}_hi": hi})
