@@ -54,7 +54,7 @@ class IdentifierParameters:
         "are small)", 1e-9)
     offline_data: str = parameter_field(
         "", "", "the off-line training data file (.npz with inputs (N, 15) and targets (N, 5), "
-        "made by `python -m biped_cosim.app.identifier_data`); empty: the shipped 400 samples")
+        "made by app/identifier_data.py); empty: the shipped 400 samples")
     offline_samples: int = parameter_field(400, "1", "off-line training samples, the first ones "
                                            "of the data file (paper: 400)",
                                            rbf.N_OUTPUT_WEIGHTS, 5000)

@@ -101,6 +101,19 @@ def test_every_project_fmu_passes_fmpy_validate(tmp_path_factory, name):
     assert validate_fmu(str(path)) == []
 
 
+@pytest.mark.parametrize("name", sorted(project_components()))
+def test_no_port_mentions_the_import_root(name):
+    """An FMU carries a copy of the code with the import root biped_cosim renamed (fmus/build.py,
+    _vendor): a port whose text names it would differ in the copy, the copy's port-table digest
+    would not match the one built in, and fmi2Instantiate would refuse the FMU (the Identifier's
+    offline_data description did, in the clean environment)."""
+    from biped_cosim.fmus.slave import import_component
+    component = import_component(project_components()[name])
+    for port in component.ports():
+        text = f"{port.name} {port.unit} {port.start!r} {port.description}"
+        assert "biped_cosim" not in text, (port.name, text)
+
+
 def test_fmu_variables_follow_the_port_table(tmp_path_factory):
     description = fmpy.read_model_description(str(fmu(tmp_path_factory, "Plant")))
     variables = description.modelVariables
