@@ -163,8 +163,8 @@ class Nmpc:
             terrain["lift_flag"] = self._lift_flag(theta, theta_dot, reading)
         if destination == "behind":  # a step back: the step, not the COM's progress, comes first
             terrain["v_ref"] = 0.0
-        moving_back = float(self.model.com_velocity(theta, theta_dot)[0]) < 0.0
-        if phase == DOUBLE_SUPPORT and (self.memory.get("stepped_back") or moving_back):
+        if phase == DOUBLE_SUPPORT and (self.memory.get("stepped_back") or float(
+                self.model.com_velocity(theta, theta_dot)[0]) < 0.0):
             # after a step back (the front foot is the old stance foot) or while the COM moves
             # back, the front foot need not stay loaded: the CoP may go back to the rear heel
             terrain["front_relief"] = FRONT_MIN_FORCE_FRACTION - FRONT_RELIEVED_FORCE_FRACTION
