@@ -21,6 +21,7 @@ from biped_cosim.core.biped_model import BipedModel, relabel
 from biped_cosim.interface.component import (Component, ComponentError, ComponentStepError, Port,
                                              vector_ports)
 from biped_cosim.components.controller.delay import OneStepPredictor
+from biped_cosim.components.controller.disturbance import DisturbanceEstimator
 from biped_cosim.components.controller.lift_off import DoubleSupportState, lift_off_requested
 from biped_cosim.components.controller.ocp import DOUBLE_SUPPORT, LAYOUT, SINGLE_SUPPORT, PhaseOcp
 from biped_cosim.components.controller.touchdown import touchdown_maps
@@ -91,6 +92,10 @@ class Nmpc:
         #: the identifier's RBF network (components/rbf.py), read by the "rbf" predictor; the
         #: Controller sets it from its rbf[...] inputs before every step
         self.network = np.zeros(rbf.NETWORK_SIZE)
+        #: the external disturbance estimate (disturbance.py) for the torque projection, in the
+        #: labelling being solved
+        self.disturbance_estimator = DisturbanceEstimator(self.model, self.settings.dt)
+        self.disturbance = np.zeros(5)
         # cold starts (phase changes) may iterate longer
         if self.settings.solver == "sqp-rti":
             from biped_cosim.components.controller.solver import RealTimeIteration
@@ -107,6 +112,8 @@ class Nmpc:
 
     def reset(self) -> None:
         self.terrain = TerrainView(self.settings, self.robot.foot_length_m)
+        self.disturbance_estimator.set_state(None)
+        self.disturbance = np.zeros(5)
         self.memory = {
             "phase": None, "stance_x": None, "w": None, "lam": None,
             "swing_start_z": None, "failures": 0, "solve_ms": [],
@@ -114,11 +121,13 @@ class Nmpc:
 
     # -- state ---------------------------------------------------------------------------------
     def get_state(self) -> dict:
-        return {"memory": copy.deepcopy(self.memory), "terrain": self.terrain.get_state()}
+        return {"memory": copy.deepcopy(self.memory), "terrain": self.terrain.get_state(),
+                "disturbance": copy.deepcopy(self.disturbance_estimator.get_state())}
 
     def set_state(self, state: dict) -> None:
         self.memory = copy.deepcopy(state["memory"])
         self.terrain.set_state(state["terrain"])
+        self.disturbance_estimator.set_state(copy.deepcopy(state.get("disturbance")))
 
     @property
     def foothold_offset_m(self) -> float:
@@ -278,13 +287,24 @@ class Nmpc:
     def step(self, theta, theta_dot, phase: int, reading: StairReading,
              model_p: np.ndarray | None = None) -> ControlOutput:
         """One control step: the torque to hold over the next dt (and the lift-off request)."""
-        st = self.settings
-        mem = self.memory
         theta = np.asarray(theta, dtype=float)
         theta_dot = np.asarray(theta_dot, dtype=float)
         if phase not in (SINGLE_SUPPORT, DOUBLE_SUPPORT):
             raise ValueError(f"phase must be 0 or 1, got {phase!r}")
         self.terrain.update(reading)
+        self.disturbance = self.disturbance_estimator.estimate(theta, theta_dot, phase, reading,
+                                                               self.terrain)
+        out = self._phase_step(theta, theta_dot, phase, reading, model_p)
+        self.disturbance_estimator.record(theta, theta_dot, phase, reading, out.u,
+                                          out.lift_off_request, out.touchdown_u is not None)
+        return out
+
+    def _phase_step(self, theta, theta_dot, phase: int, reading: StairReading,
+                    model_p) -> ControlOutput:
+        """`step` after the disturbance estimate: single support (with the torque for after a
+        touchdown), or double support (with the lift-off rule and the single support after it)."""
+        st = self.settings
+        mem = self.memory
         if phase == SINGLE_SUPPORT:
             mem["stepped_back"] = False
             out = self._solve(SINGLE_SUPPORT, theta, theta_dot, reading, model_p)
@@ -305,9 +325,12 @@ class Nmpc:
             saved = copy.deepcopy(mem)
             # start from the double-support plan's accelerations, relabelled (a permutation)
             acc_guess = np.asarray(out.plan["w"])[:5 * st.Np].reshape(st.Np, 5)[:, ::-1].T
+            measured_labels = self.disturbance
+            self.disturbance = measured_labels[::-1]  # the relabelled state's
             ssp = self._solve(SINGLE_SUPPORT, new_theta, new_theta_dot, new_reading, model_p,
                               swing_start_z=reading.stance_z, remember=False,
                               acc_guess=acc_guess)
+            self.disturbance = measured_labels
             total_ms += ssp.solve_ms
             if ssp.status in (STATUS_OK, STATUS_NOT_CONVERGED) and ssp.plan:
                 ssp.lift_off_request = True
@@ -489,7 +512,8 @@ class Nmpc:
         if phase == SINGLE_SUPPORT and self._near_touchdown(theta, P, 0.02):
             td_map = np.asarray(P[LAYOUT.slices["touchdown"]])[:24]
         u, changed = self.projection.project(u, theta, theta_dot, phase, lift, td_map,
-                                             float(P[LAYOUT.slices["front_relief"]][0]))
+                                             float(P[LAYOUT.slices["front_relief"]][0]),
+                                             self.disturbance)
         self.memory["projections"] = self.memory.get("projections", 0) + int(changed)
         return u
 

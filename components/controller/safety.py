@@ -49,14 +49,17 @@ class TorqueProjection:
         return self._qp[rows]
 
     def rows(self, theta, theta_dot, phase: int, lift_flag: bool,
-             touchdown_map: np.ndarray | None,
-             front_relief: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+             touchdown_map: np.ndarray | None, front_relief: float = 0.0,
+             disturbance=None) -> tuple[np.ndarray, np.ndarray]:
         """(A, b) with the constraints written A u >= b (N, N m units scaled by the weight);
-        `front_relief`: the OCP's (the front foot's least load lowered by it, / weight)."""
+        `front_relief`: the OCP's (the front foot's least load lowered by it, / weight);
+        `disturbance`: the OCP's external generalised force d (D a + h = B u + d)."""
         st = self.settings
         model = self.model
         W = self.weight
         D, bias, J, jdot_v, Jc, jcdot_v = model._terms(theta, theta_dot)
+        if disturbance is not None:
+            bias = bias.ravel() - np.asarray(disturbance, float).ravel()
         B = model.actuation_matrix
         mass = model.total_mass
         gvec = np.array([0.0, -model.parameters.gravity_mps2])
@@ -119,11 +122,12 @@ class TorqueProjection:
         return np.array(A), np.array(b)
 
     def project(self, u, theta, theta_dot, phase: int, lift_flag: bool = False,
-                touchdown_map: np.ndarray | None = None,
-                front_relief: float = 0.0) -> tuple[np.ndarray, bool]:
+                touchdown_map: np.ndarray | None = None, front_relief: float = 0.0,
+                disturbance=None) -> tuple[np.ndarray, bool]:
         """(u projected, whether it changed)."""
         u = np.asarray(u, dtype=float)
-        A, b = self.rows(theta, theta_dot, phase, lift_flag, touchdown_map, front_relief)
+        A, b = self.rows(theta, theta_dot, phase, lift_flag, touchdown_map, front_relief,
+                         disturbance)
         if np.all(A @ u >= b - 1e-9):
             return u, False
         qp = self._solver(A.shape[0])
