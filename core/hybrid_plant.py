@@ -31,6 +31,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from biped_cosim.core.biped_model import ACTUATION_MATRIX, BipedModel, SymbolicBiped, relabel
+from biped_cosim.core.contact_restore import restore_front_contact
 from biped_cosim.core.plant_backend import (DOUBLE_SUPPORT, SINGLE_SUPPORT, HybridEvent,
                                             HybridState,
                                       IntegrationSettings, PlantSnapshot, StepReport,
@@ -430,7 +431,7 @@ class HandDerivedBackend:
                      step_count=s.step_count + (1 if counts else 0), stairs_ascended=ascended,
                      stairs_descended=descended, front_lift_x=None, rear_lift_time=None)
         if not outcome.released:
-            return self._hold_touchdown_torques(s)
+            return self._hold_touchdown_torques(self._on_treads(s))
         s = self._lift_off(s, keep_torques=False)
         s = self._hold_touchdown_torques(s)
         vx, vz = outcome.rear_velocity
@@ -439,6 +440,19 @@ class HandDerivedBackend:
             f"{rear[1]:.4g} N.s): released at ({vx:.4g}, {vz:.4g}) m/s; stance foot now at "
             f"x={s.stance_ankle[0]:.4f} m"))
         return s
+
+    def _on_treads(self, s: HybridState) -> HybridState:
+        """Double support with the front ankle on its tread, the velocities on the contact again
+        (contact_restore.py)."""
+        ax, az = s.stance_ankle
+        front_x = ax + float(self.model.points(np.array(s.theta))["ankle_swing"][0])
+        target_z = self.terrain.max_height(front_x, front_x + self.foot_length) - az
+        theta = restore_front_contact(
+            s.theta, target_z, lambda th: self.model.points(th)["ankle_swing"],
+            lambda th: (self.model.mass_matrix(th), self.model.swing_ankle_jacobian(th)))
+        theta_dot, _ = self.model.impact_map(theta, np.array(s.theta_dot))
+        self._cache_key = None
+        return s.evolve(theta=tuple(theta), theta_dot=tuple(theta_dot))
 
     def _hold_touchdown_torques(self, s: HybridState) -> HybridState:
         """The controller's torque for after a touchdown in this step (the phase and labels after
@@ -496,6 +510,8 @@ class HandDerivedBackend:
                      stance_leg=1 - s.stance_leg, torques=relabel_torques(s.torques),
                      phase=SINGLE_SUPPORT if outcome.released else DOUBLE_SUPPORT,
                      front_lift_x=lifted, rear_lift_time=None)
+        if not outcome.released:
+            s = self._on_treads(s)
         self._cache_key = None
         report.events.append(HybridEvent(
             s.time, "relanding_rear", f"the {BEHIND} at x={rear[0]:.4f} m, landing at "

@@ -74,6 +74,7 @@ from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.systems.framework import (BasicVector, EventStatus, LeafSystem,
                                        UnrestrictedUpdateEvent, WitnessFunctionDirection)
 
+from biped_cosim.core.contact_restore import restore_front_contact
 from biped_cosim.core.plant_backend import (DOUBLE_SUPPORT, SINGLE_SUPPORT, HybridEvent,
                                       relabel_torques)
 from biped_cosim.core.plant_checks import (BEHIND, EVENT_PROBE_S, CheckSettings,
@@ -622,6 +623,8 @@ class DrakeHybridBiped(LeafSystem):
             front_lift_x=None, rear_lift_time=None,
             stairs_ascended=mode.stairs_ascended + (1 if counts and new_z > old_z + 1e-9 else 0),
             stairs_descended=mode.stairs_descended + (1 if counts and new_z < old_z - 1e-9 else 0))
+        if not outcome.released:
+            self._on_treads(working)
         if outcome.released:
             self.relabel(working, keep_torques=False)
             vx, vz = outcome.rear_velocity
@@ -673,11 +676,27 @@ class DrakeHybridBiped(LeafSystem):
                                phase=SINGLE_SUPPORT if outcome.released else DOUBLE_SUPPORT,
                                front_lift_x=old_stance_x if outcome.released else mode.front_lift_x,
                                rear_lift_time=None)
+        if not outcome.released:
+            self._on_treads(working)
         working.new_events.append(HybridEvent(
             working.time, "relanding_rear", f"the {BEHIND} at x={rear_x:.4f} m, landing at "
             f"({landing[0]:.3g}, {landing[1]:.3g}) m/s, impulse "
             f"({outcome.front_impulse[0]:.4g}, {outcome.front_impulse[1]:.4g}) N.s"
             + ("; the front foot left the ground" if outcome.released else "; double support")))
+
+    def _on_treads(self, working: _Working) -> None:
+        """Double support with the front ankle on its tread, the velocities on the contact again
+        (core/contact_restore.py), on Drake's kinematics."""
+        ax, az = working.stance_ankle
+        front_x = float(ax + self.swing_ankle_offset(working.theta)[0])
+        target_z = self.terrain.max_height(front_x, front_x + self.foot_length) - az
+
+        def mass_and_jacobian(theta):
+            self._load(theta, np.zeros(NUM_LINKS))
+            return self._mass_and_bias()[0], self._swing_jacobian_and_bias()[0]
+        working.theta = restore_front_contact(working.theta, target_z, self.swing_ankle_offset,
+                                              mass_and_jacobian)
+        working.theta_dot = self.impact_map(working.theta, working.theta_dot)[0]
 
     def lift_front(self, working: _Working, why: str) -> None:
         """Unilateral double support: the front foot leaves the ground; single support on the
