@@ -229,3 +229,43 @@ def test_drakes_contact_solver_releases_the_rear_foot_like_the_released_map():
     coarse, fine = study["cases"]
     assert fine["relative_error"] < 0.01 and fine["relative_error"] < coarse["relative_error"]
     assert fine["rear_velocity_contact"][1] > 0.0 and fine["rear_velocity_error_mps"] < 2e-3
+
+
+# -- double support starts with both ankles on their treads (core/contact_restore.py) -----------
+def test_restore_front_contact_moves_the_front_ankle_vertically_onto_its_tread():
+    from biped_cosim.core.contact_restore import restore_front_contact
+    for _, theta, _, _ in sample_states(10):
+        before = MODEL.points(theta)["ankle_swing"]
+        target = float(before[1]) + 5e-5          # half the penetration tolerance
+        restored = restore_front_contact(
+            theta, target, lambda th: MODEL.points(th)["ankle_swing"],
+            lambda th: (MODEL.mass_matrix(th), MODEL.swing_ankle_jacobian(th)))
+        after = MODEL.points(restored)["ankle_swing"]
+        assert abs(after[1] - target) < 1e-12 and abs(after[0] - before[0]) < 1e-12
+        assert np.max(np.abs(restored - theta)) < 1e-3   # a change of the error's size
+
+
+def test_both_backends_put_a_front_ankle_above_its_tread_onto_it_alike():
+    """The double support's front ankle 0.05 mm above its tread (a foot that came down behind,
+    placed on its tread, lifts the robot by its guard's offset), moving: both backends move it
+    onto its tread and stop it, with the same angles and velocities."""
+    from biped_cosim.core.contact_restore import restore_front_contact
+    from biped_cosim.drake_ref.hybrid_plant import _Working
+    hand = make_plant()
+    s = hand.backend.state
+    assert s.phase == 1
+    offset = lambda th: MODEL.points(th)["ankle_swing"]  # noqa: E731
+    metric = lambda th: (MODEL.mass_matrix(th), MODEL.swing_ankle_jacobian(th))  # noqa: E731
+    theta = restore_front_contact(s.theta, float(offset(np.array(s.theta))[1]) + 5e-5, offset,
+                                  metric)
+    theta_dot = np.array([0.3, -0.2, 0.1, 0.4, -0.5])
+    after = hand.backend._on_treads(s.evolve(theta=tuple(theta), theta_dot=tuple(theta_dot)))
+    assert abs(offset(np.array(after.theta))[1] + s.stance_ankle[1]) < 1e-12
+    np.testing.assert_allclose(MODEL.swing_ankle_jacobian(np.array(after.theta))
+                               @ np.array(after.theta_dot), 0.0, atol=1e-12)
+    drake = make_plant(backend="drake").backend
+    working = _Working(0.0, theta.copy(), theta_dot.copy(), np.array(s.stance_ankle),
+                       drake.system.get_mode(drake.context))
+    drake.system._on_treads(working)
+    np.testing.assert_allclose(working.theta, after.theta, atol=1e-12)
+    np.testing.assert_allclose(working.theta_dot, after.theta_dot, atol=1e-9)

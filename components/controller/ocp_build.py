@@ -14,7 +14,8 @@ import numpy as np
 
 from biped_cosim.components.controller.ocp_layout import TERRAIN_NAMES, ConstraintBlock
 from biped_cosim.components.controller.settings import (
-    FRONT_FRICTION_COEFFICIENT, FRONT_MIN_FORCE_FRACTION, REAR_MIN_FORCE_FRACTION, SMOOTHING_M,
+    FRONT_FRICTION_COEFFICIENT, FRONT_MIN_FORCE_FRACTION, LIFT_START_ACCELERATION_MPS2,
+    REAR_MIN_FORCE_FRACTION, SMOOTHING_M,
     STANCE_MIN_FORCE_FRACTION, SWITCH_WIDTH_M, TOUCHDOWN_FORCE_FRACTION,
     TOUCHDOWN_FRICTION_COEFFICIENT)
 from biped_cosim.components.controller.swing_geometry import logistic, smooth_max
@@ -264,11 +265,12 @@ class OcpConstruction:
             return
         for node in (0, 1):
             self.touchdown_compatibility(node, self.sigma[0] if node else self.compat[0])
-        # lift start: the resting swing foot may only be accelerated upwards
+        # lift start: the resting swing foot is accelerated upwards by a margin
         jac0 = self.model.swing_ankle_jacobian(self.q[0], self.p)
         jdv0 = self.model.swing_ankle_jdot_v(self.q[0], self.v[0], self.p)
         lift_acc = (jac0 @ self.acc[:, 0] + jdv0)[1]
-        self.add("lift_start", lift_acc + 100.0 * (1.0 - self.par["lift_flag"]), 0.0, np.inf, 0)
+        self.add("lift_start", lift_acc + 100.0 * (1.0 - self.par["lift_flag"]),
+                 LIFT_START_ACCELERATION_MPS2, np.inf, 0)
 
     def touchdown_compatibility(self, node: int, sig) -> None:
         """If the swing foot touched down at `node` (0: now, 1: at the end of this step), the plant

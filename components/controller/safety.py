@@ -23,7 +23,8 @@ import numpy as np
 
 from biped_cosim.core.biped_model import BipedModel
 from biped_cosim.components.controller.settings import (
-    FRONT_FRICTION_COEFFICIENT, FRONT_MIN_FORCE_FRACTION, REAR_MIN_FORCE_FRACTION,
+    FRONT_FRICTION_COEFFICIENT, FRONT_MIN_FORCE_FRACTION, LIFT_START_ACCELERATION_MPS2,
+    REAR_MIN_FORCE_FRACTION,
     STANCE_MIN_FORCE_FRACTION, TOUCHDOWN_FORCE_FRACTION, TOUCHDOWN_FRICTION_COEFFICIENT,
     NmpcSettings)
 from biped_cosim.components.controller.solver import quiet_native_stdout
@@ -102,10 +103,10 @@ class TorqueProjection:
             ge(mu_f * lam_u[1] + lam_u[0], mu_f * lam_0[1] + lam_0[0], 0.0)
         else:
             ge(fz_u, fz_0, STANCE_MIN_FORCE_FRACTION * W)
-            if lift_flag:  # the resting swing foot may only be accelerated upwards
+            if lift_flag:  # the resting swing foot is accelerated upwards by a margin
                 az_u = (J @ acc_u)[1]
                 az_0 = (J @ acc_0 + jdot_v.ravel())[1]
-                ge(az_u * W, az_0 * W, 0.0)
+                ge(az_u * W, az_0 * W, LIFT_START_ACCELERATION_MPS2 * W)
             if touchdown_map is not None:
                 M = touchdown_map[TOUCHDOWN_LAYOUT["forces_matrix_0"]].reshape(4, 5)
                 c = touchdown_map[TOUCHDOWN_LAYOUT["forces_offset_0"]]

@@ -31,6 +31,9 @@ SWITCH_WIDTH_M = 0.02  # m: width of the logistic switches of (12)-(13) and the 
 STANCE_MIN_FORCE_FRACTION = 0.4  # single support: stance normal force / weight (CoP defined)
 FRONT_MIN_FORCE_FRACTION = 0.25  # double support: front normal force / weight (no lift, no slip)
 REAR_MIN_FORCE_FRACTION = 0.015  # double support: rear normal force / weight until the lift-off
+#: m/s^2: the lifted foot's least upward acceleration at the lift-off (the plant holds the torque
+#: over the step while the configuration moves; with 0 a foot may leave and come straight back)
+LIFT_START_ACCELERATION_MPS2 = 2.0
 FRONT_FRICTION_COEFFICIENT = 0.5  # double support, front foot: its load is small after touchdown
 TOUCHDOWN_FRICTION_COEFFICIENT = 0.7  # touchdown-compatibility rows (the plant's is 0.8)
 TOUCHDOWN_FORCE_FRACTION = 0.05  # touchdown-compatibility rows: front normal force / weight
