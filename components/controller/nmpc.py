@@ -121,10 +121,20 @@ class Nmpc:
 
     # -- state ---------------------------------------------------------------------------------
     def get_state(self) -> dict:
+        """The controller's state (its warm start included). The QP solvers' hot starts cannot be
+        saved: they are reset here and in `set_state`, so that a restored run continues exactly
+        as the run did after this call (a reset changes a solve by round-off)."""
+        self._reset_solver_memory()
         return {"memory": copy.deepcopy(self.memory), "terrain": self.terrain.get_state(),
                 "disturbance": copy.deepcopy(self.disturbance_estimator.get_state())}
 
+    def _reset_solver_memory(self) -> None:
+        for solver in {id(s): s for s in (*self.solvers.values(),
+                                          *self.cold_solvers.values())}.values():
+            solver.reset_memory()
+
     def set_state(self, state: dict) -> None:
+        self._reset_solver_memory()
         self.memory = copy.deepcopy(state["memory"])
         self.terrain.set_state(state["terrain"])
         self.disturbance_estimator.set_state(copy.deepcopy(state.get("disturbance")))

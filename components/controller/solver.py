@@ -121,6 +121,24 @@ class _Base:
     def __init__(self, ocp: PhaseOcp):
         self.ocp = ocp
         self.settings = ocp.settings
+        #: ms spent building CasADi solvers (at start, a first use, a rebuild after a failure):
+        #: not part of a solve's time, so that MAX_SOLVE_MS never depends on the machine's load
+        #: through a build a real-time controller would do before it runs
+        self.build_ms = 0.0
+
+    def _built(self, build, *args) -> ca.Function:
+        start = time.perf_counter()
+        function = build(*args)
+        self.build_ms += 1e3 * (time.perf_counter() - start)
+        return function
+
+    def reset_memory(self) -> None:
+        """Forget the QP solver's hot start (qpOASES keeps its last active set in the Function's
+        memory, so a solve depends slightly on the solves before it)."""
+
+    def _elapsed_ms(self, start: float, build_ms_at_start: float) -> float:
+        """Wall time (ms) since `start`, without the solver builds since then."""
+        return 1e3 * (time.perf_counter() - start) - (self.build_ms - build_ms_at_start)
 
     def _function(self, name, inputs, outputs, names_in, names_out) -> ca.Function:
         function = ca.Function(name, inputs, outputs, names_in, names_out)
@@ -147,9 +165,13 @@ class RealTimeIteration(_Base):
         self._qp_structure = {"h": ocp.hessian_gn.sparsity(), "a": jac.sparsity()}
         self.qp = self._new_qp()
 
+    def reset_memory(self) -> None:
+        self.qp = self._new_qp()
+
     def _new_qp(self, options=None) -> ca.Function:
         with quiet_native_stdout():
-            return ca.conic("rti_qp", "qpoases", self._qp_structure, options or self.qp_options)
+            return self._built(ca.conic, "rti_qp", "qpoases", self._qp_structure,
+                               options or self.qp_options)
 
     def _qp_step(self, w, lam, H, grad, g, J):
         """(step, multipliers, qpOASES stats) of the QP at w; a step that leaves the variable
@@ -170,7 +192,7 @@ class RealTimeIteration(_Base):
         return step, np.asarray(result["lam_a"]).ravel(), stats
 
     def solve(self, P, w_guess, lam_guess=None) -> SolveResult:
-        start = time.perf_counter()
+        start, build_ms = time.perf_counter(), self.build_ms
         w = np.asarray(w_guess, dtype=float).copy()
         lam = np.zeros(self.ocp.ng) if lam_guess is None else np.asarray(lam_guess, float)
         status, message = STATUS_OK, ""
@@ -188,8 +210,7 @@ class RealTimeIteration(_Base):
             w, lam = w + step, lam_step
             if np.max(np.abs(step)) < self.step_tolerance:
                 break
-        elapsed = 1e3 * (time.perf_counter() - start)
-        return SolveResult(w, lam, status, done, elapsed, message)
+        return SolveResult(w, lam, status, done, self._elapsed_ms(start, build_ms), message)
 
 
 class SqpMethod(_Base):
@@ -222,17 +243,22 @@ class SqpMethod(_Base):
         self.solver = self._new_solver()
         self._robust_solver = None  # built at its first use: qpOASES' library defaults
 
+    def reset_memory(self) -> None:
+        self.solver = self._new_solver()
+        self._robust_solver = None
+
     def _new_solver(self, qp_options=None) -> ca.Function:
         options = dict(self._options)
         if qp_options is not None:
             options["qpsol_options"] = dict(qp_options)
         with quiet_native_stdout():
-            return ca.nlpsol(f"sqp_{self.ocp.phase}", "sqpmethod", self._nlp_function, options)
+            return self._built(ca.nlpsol, f"sqp_{self.ocp.phase}", "sqpmethod",
+                               self._nlp_function, options)
 
     def solve(self, P, w_guess, lam_guess=None) -> SolveResult:
         """sqpmethod from the guess; a result outside the variable bounds is solved again from
         the same guess with qpOASES' library defaults (and is a failure if it stays outside)."""
-        start = time.perf_counter()
+        start, build_ms = time.perf_counter(), self.build_ms
         arguments = nlp_arguments(self.ocp, P, w_guess, lam_guess)
         with quiet_native_stdout((1, 2)):
             result = self.solver(**arguments)
@@ -261,9 +287,9 @@ class SqpMethod(_Base):
                 self._robust_solver = None
             else:
                 self.solver = self._new_solver()
-        elapsed = 1e3 * (time.perf_counter() - start)
         return SolveResult(np.asarray(result["x"]).ravel(), np.asarray(result["lam_g"]).ravel(),
-                           status, int(stats.get("iter_count", 0)), elapsed, return_status)
+                           status, int(stats.get("iter_count", 0)),
+                           self._elapsed_ms(start, build_ms), return_status)
 
 
 class Ipopt(_Base):
