@@ -36,7 +36,8 @@ Families (`FAMILIES`; --family picks some, --count N keeps the first N of each f
 - torso: +30 % torso mass and inertia (true plant), exact model, flat ground and the swapped
   stairs from 5 positions;
 - backends: the same 10 random staircases on the hand and the Drake plants; the table says
-  whether each pair has the same outcome (fell, fall category, steps, treads).
+  whether each pair has the same outcome (fell, fall category, steps, treads, strict) and
+  the same but for the step count.
 """
 
 from __future__ import annotations
@@ -361,12 +362,23 @@ def family_table(family: str, records: list[dict]) -> dict:
             s = r["summary"]
             pairs.setdefault(sc.pair, {})[sc.overrides.get("plant.backend")] = (
                 r["fell"], r["fall_category"], s.get("steps"), s.get("stairs_ascended"),
-                s.get("stairs_descended"))
+                s.get("stairs_descended"), bool(r.get("success")))
         same = {k: (len(v) == 2 and v.get("hand") == v.get("drake")) for k, v in pairs.items()}
         table["same_outcome"] = sum(same.values())
+        # the same but for the step count: a 1e-9 difference between the plants can move a
+        # step's timing in a chaotic walk, and with it the number of steps in the same time
+        without_steps = {k: len(v) == 2 and _without_steps(v.get("hand")) == _without_steps(
+            v.get("drake")) for k, v in pairs.items()}
+        table["same_result_but_steps"] = sum(without_steps.values())
         table["pairs"] = len(pairs)
         table["pair_outcomes"] = {k: {b: list(o) for b, o in v.items()} for k, v in pairs.items()}
     return table
+
+
+def _without_steps(outcome):
+    """A backends pair's outcome (fell, fall category, steps, treads up, treads down, strict)
+    without its step count."""
+    return None if outcome is None else outcome[:2] + outcome[3:]
 
 
 def _fall_timing(fell: list[dict]) -> dict:
@@ -414,7 +426,9 @@ def markdown(tables: list[dict], header: str = "") -> str:
                          f"sign at the push's start: {best}; starts {t['push_start_phases']}")
         if "same_outcome" in t:
             extra.append(f"- {t['family']}: same outcome on hand and Drake plants: "
-                         f"{t['same_outcome']}/{t['pairs']} staircases")
+                         f"{t['same_outcome']}/{t['pairs']} staircases (fall, fall category, "
+                         f"steps, treads, strict); the same but for the step count: "
+                         f"{t.get('same_result_but_steps', '-')}/{t['pairs']}")
         if t.get("fall_stages"):
             stages = ", ".join(f"{k} {v}" for k, v in sorted(t["fall_stages"].items()))
             known = t["falls"] - t["falls_touchdown_unknown"]

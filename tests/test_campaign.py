@@ -163,3 +163,23 @@ def test_fall_timing_reads_the_plant_event_log_and_the_treads():
              "touchdown_to_fall_s": delay} for delay in (0.01, 0.5, None)]
     timing = campaign._fall_timing(fell)
     assert timing["fall_stages"] == {"up": 3} and timing["falls_in_a_touchdown_step"] == 1
+
+
+def test_the_backends_table_tells_a_step_count_apart_from_another_result():
+    """Each pair's outcome on the hand and Drake plants: the same in every field, the same but for
+    the step count (chaos moves a step's timing), or different (here: one falls)."""
+    scenarios = family_scenarios("backends")[:6]     # 3 staircases x (hand, drake)
+    assert [s.overrides["plant.backend"] for s in scenarios[:2]] == ["hand", "drake"]
+    steps = {0: (20, 20), 1: (20, 21), 2: (20, 20)}
+    records = []
+    for i, scenario in enumerate(scenarios):
+        pair, drake = divmod(i, 2)
+        fell = pair == 2 and drake == 1
+        result = {"status": "stopped" if fell else "completed",
+                  "summary": summary(steps=steps[pair][drake], fell=fell,
+                                     fall_reason="hip too low: 0.5 m" if fell else None)}
+        records.append({**judge(scenario, result), "scenario": scenario.__dict__,
+                        "summary": result["summary"], "solve_ms": [4.0], "wall_s": 1.0})
+    table = campaign.family_table("backends", records)
+    assert table["pairs"] == 3
+    assert table["same_outcome"] == 1 and table["same_result_but_steps"] == 2

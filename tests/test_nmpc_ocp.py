@@ -471,3 +471,23 @@ def test_bound_violation_measures_the_distance_outside():
     assert bound_violation(ocp, w) == pytest.approx(0.25)
     w[0] = np.nan
     assert bound_violation(ocp, w) == np.inf
+
+
+def test_a_reset_solver_repeats_a_fresh_solve_and_builds_are_not_solve_time(ssp):
+    """`reset_memory` forgets qpOASES' hot start: the same problem from the same guess gives the
+    fresh solver's result again (get_state/set_state rely on it); building a solver is counted in
+    `build_ms`, not in a solve's time (MAX_SOLVE_MS)."""
+    import time
+    P = flat_parameters()
+    guess = ssp.initial_guess(MID_STANCE, MID_STANCE_RATE, P)
+    solver = SqpMethod(ssp, 15)
+    fresh = solver.solve(P, guess)
+    solver.solve(P, ssp.shifted(fresh.w))  # a different problem: the hot start moves on
+    built = solver.build_ms
+    solver.reset_memory()
+    assert solver.build_ms > built
+    again = solver.solve(P, guess)
+    np.testing.assert_array_equal(again.w, fresh.w)
+    start, at_start = time.perf_counter(), solver.build_ms
+    solver._built(time.sleep, 0.05)
+    assert solver._elapsed_ms(start, at_start) < 20.0

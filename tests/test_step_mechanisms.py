@@ -162,3 +162,31 @@ def test_the_next_swing_steps_up_only_without_room_on_the_stance_tread():
     # no room, but the tread ahead is lower: not a step up
     down = StairReading(0.76, 0.3, 0.3, 1.0, 0.13, 1.0, 0.3)
     assert not view.steps_up_next(down)
+
+
+def test_a_lift_off_accelerates_the_lifted_foot_upwards_by_a_margin():
+    """Single support with the swing foot resting on the ground behind (just lifted): the OCP's
+    lift-start row and the torque projection ask LIFT_START_ACCELERATION_MPS2 of its upward
+    acceleration, so that a foot that barely leaves does not come straight back down."""
+    from biped_cosim.components.controller.ocp import SINGLE_SUPPORT, PhaseOcp
+    from biped_cosim.components.controller.safety import TorqueProjection
+    from biped_cosim.components.controller.settings import LIFT_START_ACCELERATION_MPS2
+    from biped_cosim.core.biped_model import BipedModel
+
+    assert LIFT_START_ACCELERATION_MPS2 > 0.0
+    ocp = PhaseOcp(NmpcSettings(), SINGLE_SUPPORT)
+    assert np.all(ocp.lbg[ocp.block_rows("lift_start")] == LIFT_START_ACCELERATION_MPS2)
+    model = BipedModel()
+    theta = np.array([-0.2, -0.2, 0.0, 0.2, 0.2])  # the swing foot 0.41 m behind, on the ground
+    theta_dot = np.zeros(5)
+    assert abs(model.points(theta)["ankle_swing"][1]) < 1e-9
+    lift_acc = lambda u: float((model.swing_ankle_jacobian(theta)  # noqa: E731
+                                @ model.ssp_acceleration(theta, theta_dot, u))[1])
+    base = lift_acc(np.zeros(5))
+    gradient = np.array([lift_acc(np.eye(5)[i]) - base for i in range(5)])  # affine in u
+    weak = (0.2 - base) * gradient / gradient.dot(gradient)  # 0.2 m/s^2 upwards
+    assert lift_acc(weak) == pytest.approx(0.2, abs=1e-9)
+    projected, changed = TorqueProjection(NmpcSettings(), model).project(weak, theta, theta_dot,
+                                                                         SINGLE_SUPPORT, True)
+    assert changed
+    assert lift_acc(projected) >= LIFT_START_ACCELERATION_MPS2 - 1e-6

@@ -49,7 +49,8 @@ THETA1_FUNNEL_MARGIN_DEG = 1.0
 #: DESCENDING_SPEED_FACTOR while descending
 COM_VELOCITY_REFERENCE_MPS = 0.35
 #: ms: a solve slower than this counts as late: the shifted previous plan is applied and counted
-#: as a failure (a wall-clock fallback; no campaign solve comes near it)
+#: as a failure (a wall-clock fallback; the slowest campaign solves, a re-solve with qpOASES'
+#: library defaults on a loaded machine, take 0.6-0.75 s; solver builds are not counted)
 MAX_SOLVE_MS = 1000.0
 #: m: touchdown_torque: the torque for after a touchdown is solved while the swing heel is ahead of
 #: the stance ankle, below TOUCHDOWN_TORQUE_HEIGHT_M above its destination's height, and either the
@@ -132,6 +133,7 @@ class Nmpc:
         for solver in {id(s): s for s in (*self.solvers.values(),
                                           *self.cold_solvers.values())}.values():
             solver.reset_memory()
+        self.projection.reset_memory()
 
     def set_state(self, state: dict) -> None:
         self._reset_solver_memory()

@@ -40,6 +40,10 @@ class TorqueProjection:
         self.weight = model.total_mass * model.parameters.gravity_mps2
         self._qp = {}
 
+    def reset_memory(self) -> None:
+        """Forget the QP solvers' hot starts (see solver.SqpMethod.reset_memory)."""
+        self._qp.clear()
+
     def _solver(self, rows: int) -> ca.Function:
         if rows not in self._qp:
             with quiet_native_stdout():
