@@ -36,12 +36,14 @@ def restore_front_contact(theta, target_z_m: float,
     ankle, its x unchanged. `offset(theta)`: the swing ankle's (x, z) relative to the stance ankle
     (m); `mass_and_jacobian(theta)`: (D (5x5), J (2x5)) of the swing ankle."""
     theta = np.array(theta, dtype=float)
-    x_m = float(offset(theta)[0])
+    position = np.asarray(offset(theta), dtype=float)
+    target = np.array([position[0], target_z_m])
     for _ in range(MAX_ITERATIONS):
-        error = np.array([x_m, target_z_m]) - np.asarray(offset(theta), dtype=float)
+        error = target - position
         if np.max(np.abs(error)) < CONTACT_RESTORE_TOLERANCE_M:
             break
         mass, jacobian = mass_and_jacobian(theta)
         mass_inv_jt = np.linalg.solve(mass, jacobian.T)
         theta = theta + mass_inv_jt @ np.linalg.solve(jacobian @ mass_inv_jt, error)
+        position = np.asarray(offset(theta), dtype=float)
     return theta

@@ -625,7 +625,7 @@ class DrakeHybridBiped(LeafSystem):
             stairs_descended=mode.stairs_descended + (1 if counts and new_z < old_z - 1e-9 else 0))
         if not outcome.released:
             self._on_treads(working)
-        if outcome.released:
+        else:
             self.relabel(working, keep_torques=False)
             vx, vz = outcome.rear_velocity
             working.new_events.append(HybridEvent(

@@ -15,9 +15,8 @@ import numpy as np
 from biped_cosim.components.controller.ocp_layout import TERRAIN_NAMES, ConstraintBlock
 from biped_cosim.components.controller.settings import (
     FRONT_FRICTION_COEFFICIENT, FRONT_MIN_FORCE_FRACTION, LIFT_START_ACCELERATION_MPS2,
-    REAR_MIN_FORCE_FRACTION, SMOOTHING_M,
-    STANCE_MIN_FORCE_FRACTION, SWITCH_WIDTH_M, TOUCHDOWN_FORCE_FRACTION,
-    TOUCHDOWN_FRICTION_COEFFICIENT)
+    REAR_MIN_FORCE_FRACTION, SMOOTHING_M, STANCE_MIN_FORCE_FRACTION, SWITCH_WIDTH_M,
+    TOUCHDOWN_FORCE_FRACTION, TOUCHDOWN_FRICTION_COEFFICIENT)
 from biped_cosim.components.controller.swing_geometry import logistic, smooth_max
 from biped_cosim.components.controller.touchdown import TOUCHDOWN_LAYOUT
 from biped_cosim.core import rbf

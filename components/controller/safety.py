@@ -24,9 +24,8 @@ import numpy as np
 from biped_cosim.core.biped_model import BipedModel
 from biped_cosim.components.controller.settings import (
     FRONT_FRICTION_COEFFICIENT, FRONT_MIN_FORCE_FRACTION, LIFT_START_ACCELERATION_MPS2,
-    REAR_MIN_FORCE_FRACTION,
-    STANCE_MIN_FORCE_FRACTION, TOUCHDOWN_FORCE_FRACTION, TOUCHDOWN_FRICTION_COEFFICIENT,
-    NmpcSettings)
+    REAR_MIN_FORCE_FRACTION, STANCE_MIN_FORCE_FRACTION, TOUCHDOWN_FORCE_FRACTION,
+    TOUCHDOWN_FRICTION_COEFFICIENT, NmpcSettings)
 from biped_cosim.components.controller.solver import quiet_native_stdout
 from biped_cosim.components.controller.touchdown import TOUCHDOWN_LAYOUT
 
