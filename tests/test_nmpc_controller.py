@@ -9,7 +9,7 @@ import pytest
 
 from biped_cosim.interface.component import ComponentError
 from biped_cosim.components.controller.nmpc import FOOTHOLD_OFFSET_M, Controller
-from biped_cosim.components.controller.solver import STATUS_OK
+from biped_cosim.components.controller.solver import STATUS_LATE, STATUS_OK
 from biped_cosim.core.plant_checks import assumption_margins
 
 from biped_loop import BipedLoop
@@ -64,6 +64,17 @@ def test_first_torque_passes_the_plants_own_checks():
     assert min(margins.values()) >= 0.0, margins
     cop = -u[0] / sample.stance_force[1]
     assert 0.0 <= cop <= 0.2
+
+
+def test_only_an_explicit_deadline_lets_the_wall_clock_reject_a_solve():
+    """In simulation (deadline_ms = 0, the default) no solve is late however long it takes; with a
+    real-time deadline shorter than any solve, every solve is rejected (status 3) and counted."""
+    _, controller, _ = make_loop()
+    assert controller.parameters.deadline_ms == 0.0
+    assert controller.get_outputs()["solver_status"] == STATUS_OK
+    _, late, _ = make_loop(controller_parameters={"deadline_ms": 1e-6})
+    command = late.get_outputs()
+    assert command["solver_status"] == STATUS_LATE and command["solver_failures"] == 1
 
 
 def test_short_closed_loop_keeps_every_cop_in_its_foot():

@@ -476,7 +476,7 @@ def test_bound_violation_measures_the_distance_outside():
 def test_a_reset_solver_repeats_a_fresh_solve_and_builds_are_not_solve_time(ssp):
     """`reset_memory` forgets qpOASES' hot start: the same problem from the same guess gives the
     fresh solver's result again (get_state/set_state rely on it); building a solver is counted in
-    `build_ms`, not in a solve's time (MAX_SOLVE_MS)."""
+    `build_ms`, not in a solve's time (controller.deadline_ms)."""
     import time
     P = flat_parameters()
     guess = ssp.initial_guess(MID_STANCE, MID_STANCE_RATE, P)

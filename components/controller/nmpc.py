@@ -5,8 +5,10 @@ phase and the stair sensor, solves the OCP of that phase (`ocp.PhaseOcp`, built 
 from the shifted previous solution and applies the first torque. No trajectory is planned
 off-line: gait, step length and speed come out of the cost and the constraints of every solve.
 
-On a failed or late solve the next torque of the previous plan is applied (the shifted plan),
-and `solver_failures` counts it.
+On a failed solve, or in real-time use (`deadline_ms` > 0) a solve slower than its deadline, the
+next torque of the previous plan is applied (the shifted plan), and `solver_failures` counts it.
+In simulation (the default, no deadline) nothing depends on the wall clock: the solver's own
+status and iteration budget decide the fallback, so a run gives the same result on any load.
 """
 
 from __future__ import annotations
@@ -48,10 +50,6 @@ THETA1_FUNNEL_MARGIN_DEG = 1.0
 #: m/s: v_ref of the progress term (com_velocity_weight; Herdt et al. 2010), times
 #: DESCENDING_SPEED_FACTOR while descending
 COM_VELOCITY_REFERENCE_MPS = 0.35
-#: ms: a solve slower than this counts as late: the shifted previous plan is applied and counted
-#: as a failure (a wall-clock fallback; the slowest campaign solves, a re-solve with qpOASES'
-#: library defaults on a loaded machine, take 0.6-0.75 s; solver builds are not counted)
-MAX_SOLVE_MS = 1000.0
 #: m: touchdown_torque: the torque for after a touchdown is solved while the swing heel is ahead of
 #: the stance ankle, below TOUCHDOWN_TORQUE_HEIGHT_M above its destination's height, and either the
 #: plan lands it before node 1 or it is below TOUCHDOWN_NEAR_M now (a foot falling faster than
@@ -484,8 +482,8 @@ class Nmpc:
             again.time_ms += result.time_ms
             result = again if again.usable else result
         status = result.status
-        if result.usable and result.time_ms > MAX_SOLVE_MS:
-            status = STATUS_LATE
+        if result.usable and 0.0 < st.deadline_ms < result.time_ms:
+            status = STATUS_LATE  # real-time use only: the wall clock decides
         plan = None
         if result.usable and status != STATUS_LATE:
             plan = self._plan(ocp, result.w, P)

@@ -41,7 +41,7 @@ TOUCHDOWN_FORCE_FRACTION = 0.05  # touchdown-compatibility rows: front normal fo
 
 @dataclass(frozen=True)
 class NmpcSettings:
-    """Every tunable of the NMPC (35). Units are in the field names' metadata and descriptions.
+    """Every tunable of the NMPC (36). Units are in the field names' metadata and descriptions.
 
     Four kinds: the paper's values; values the paper's rows need and the paper does not give;
     mechanisms that close a gap the paper leaves (one setting each, its "off" value the paper's;
@@ -166,6 +166,10 @@ class NmpcSettings:
     jit: bool = parameter_field(True, "", "compile the NLP's derivative functions to C (gcc -O1) "
                                 "once and cache them on disk (codegen.py); without a compiler they "
                                 "stay interpreted")
+    deadline_ms: float = parameter_field(
+        0.0, "ms", "real-time use only: a solve slower than this (wall clock) is rejected and the "
+        "shifted previous plan applied (status 3, late); 0 (the default): no deadline, so that a "
+        "simulation's result never depends on the machine's load", 0.0)
     model: str = parameter_field("exact", "", "predictor: exact (hand-derived dynamics with the "
                                  "model parameters as NLP parameters) or rbf")
     input_delay_steps: int = parameter_field(

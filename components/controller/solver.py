@@ -31,7 +31,7 @@ from biped_cosim.components.controller.ocp import PhaseOcp
 STATUS_OK = 0
 STATUS_NOT_CONVERGED = 1  # the solver stopped early (iteration limit) with a usable point
 STATUS_FAILED = 2  # the QP/NLP failed: the fallback plan was applied
-STATUS_LATE = 3  # the solve took longer than nmpc.MAX_SOLVE_MS: the fallback plan was applied
+STATUS_LATE = 3  # real-time use: over controller.deadline_ms; the fallback plan was applied
 STATUS_NAMES = {STATUS_OK: "ok", STATUS_NOT_CONVERGED: "not converged", STATUS_FAILED: "failed",
                 STATUS_LATE: "late"}
 
@@ -122,8 +122,8 @@ class _Base:
         self.ocp = ocp
         self.settings = ocp.settings
         #: ms spent building CasADi solvers (at start, a first use, a rebuild after a failure):
-        #: not part of a solve's time, so that MAX_SOLVE_MS never depends on the machine's load
-        #: through a build a real-time controller would do before it runs
+        #: not part of a solve's time, so that a deadline (deadline_ms) never depends on the
+        #: machine's load through a build a real-time controller would do before it runs
         self.build_ms = 0.0
 
     def _built(self, build, *args) -> ca.Function:
