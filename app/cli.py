@@ -1,7 +1,7 @@
 """The `biped-cosim` command line (see docs/cosim.md and /work/shared/INTERFACE.md).
 
     biped-cosim run CONFIG --out DIR [--stop-time S] [--set INSTANCE.PARAM=VALUE]...
-                    [--engine native|libcosim] [--quiet] [--no-plots]
+                    [--engine native|libcosim] [--quiet] [--no-plots] [--fail-on-fall]
     biped-cosim check CONFIG [--set ...] [--stop-time S]   validate a config, run nothing
     biped-cosim plot DIR                                   redraw DIR/plots from DIR/results.csv
     biped-cosim validate --json FILE                       cross-validation (validation/report.py)
@@ -12,10 +12,14 @@
     biped-cosim replay DIR [--html FILE]
     biped-cosim bench --json FILE [--quick] [--only NAME...] benchmark suite (docs/benchmarks.md)
     biped-cosim campaign --out DIR [--family F]... [--count N] [--quick] [--jobs N]
+    biped-cosim --version                                  the installed version
+    python -m biped_cosim ...                              the same command line
 
-Exit status: 0 completed or stopped by a stop condition, 1 the run failed (an error inside a
-component; results.csv and summary.json are still written), 2 a usage or config error (every
-config problem is printed), 130 interrupted by Ctrl-C (results so far are written).
+CONFIG is a TOML config or an SSP 1.0 archive (.ssp, e.g. written by `fmus build --ssp`).
+Exit status: 0 completed or stopped by a stop condition (also after a fall), 1 the run failed (an
+error inside a component; results.csv and summary.json are still written), 2 a usage or config
+error (every config problem is printed), 3 the robot fell (summary.json's "fell" is true) and
+`run --fail-on-fall` was given, 130 interrupted by Ctrl-C (results so far are written).
 SIGTERM and SIGHUP end a run as Ctrl-C does (status "interrupted", every completed row and
 summary.json written, exit 130). A second run into a directory a run is using is refused (exit 2).
 plot, replay and analyze lyapunov say when a run directory holds a partial run.
@@ -34,7 +38,7 @@ import threading
 import traceback
 from pathlib import Path
 
-EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
+EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_FELL, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
 
 
 class CliError(Exception):
@@ -46,13 +50,18 @@ class CliError(Exception):
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from biped_cosim import __version__
     parser = argparse.ArgumentParser(
         prog="biped-cosim",
         description="Co-simulation of a 5-link biped under NMPC (Heydari & Farrokhi reproduction).")
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}",
+                        help="print the installed version (the package metadata's) and exit")
     commands = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
 
     def add_system_options(sub):
-        sub.add_argument("config", metavar="CONFIG", help="system config (TOML)")
+        sub.add_argument("config", metavar="CONFIG",
+                         help="the system: a TOML config, or an SSP 1.0 archive (.ssp, e.g. "
+                              "written by `fmus build --ssp`)")
         sub.add_argument("--stop-time", type=float, metavar="S",
                          help="simulated stop time in s (replaces the config's stop_time)")
         sub.add_argument("--set", dest="overrides", action="append", default=[],
@@ -60,9 +69,13 @@ def build_parser() -> argparse.ArgumentParser:
                          help="override a parameter (VALUE read as a TOML literal when it is one, "
                               "else as a string; vector elements as name[i]); repeatable")
 
-    run = commands.add_parser("run", help="run a co-simulation system",
-                              description="Run a co-simulation system; writes DIR/results.csv, "
-                                          "DIR/run.json, DIR/summary.json and DIR/plots/.")
+    run = commands.add_parser(
+        "run", help="run a co-simulation system",
+        description="Run a co-simulation system (CONFIG: a TOML config or an .ssp archive); "
+                    "writes DIR/results.csv, DIR/run.json, DIR/summary.json and DIR/plots/. "
+                    "Exit status: 0 completed or stopped (also after a fall, unless "
+                    "--fail-on-fall), 1 the run failed, 2 a usage or config error, 3 the robot "
+                    "fell and --fail-on-fall was given, 130 interrupted.")
     add_system_options(run)
     run.add_argument("--out", required=True, metavar="DIR", help="output directory")
     run.add_argument("--engine", choices=("native", "libcosim"), default="native",
@@ -70,6 +83,9 @@ def build_parser() -> argparse.ArgumentParser:
                           "system as FMUs under libcosim (Jacobi stepping, docs/fmus.md)")
     run.add_argument("--quiet", action="store_true", help="no progress bar and no warnings")
     run.add_argument("--no-plots", action="store_true", help="do not draw DIR/plots/")
+    run.add_argument("--fail-on-fall", action="store_true",
+                     help=f"exit with status {EXIT_FELL} when the robot fell (summary.json's "
+                          f'"fell" is true); without it a run that ends in a fall exits 0')
 
     check = commands.add_parser("check", help="validate a system config without running it")
     add_system_options(check)
@@ -84,9 +100,12 @@ def build_parser() -> argparse.ArgumentParser:
     fmu_commands = fmus.add_subparsers(dest="fmus_command", metavar="ACTION", required=True)
     build = fmu_commands.add_parser(
         "build", help="build the components' FMI 2.0 FMUs",
-        description="Build FMI 2.0 co-simulation FMUs (PythonFMU) of project components and check "
-                    "each with fmpy validate. The FMUs run the project's code from the Python "
-                    "environment that loads them (docs/fmus.md).")
+        description="Build FMI 2.0 co-simulation FMUs of project components (linux64, CPython "
+                    "3.12: the project's own FMI binary, fmus/native/fmi2_python.c) and check "
+                    "each with fmpy validate. Each FMU carries a copy of the project code it "
+                    "needs under resources/ and runs it in the Python that loads it, which needs "
+                    "only the packages of the FMU's resources/requirements.txt, not this project "
+                    "(docs/fmus.md).")
     build.add_argument("--out", metavar="DIR", help="where to build the FMUs")
     build.add_argument("--ssp", metavar="FILE", help="instead: write CONFIG as an SSP 1.0 archive "
                        "(SystemStructure.ssd and its FMUs, parameter bindings for every --set)")
@@ -201,7 +220,11 @@ def command_run(args) -> int:
         print(f"biped-cosim: plots failed: {plots['error']}", file=sys.stderr)
     elif plots:
         print(f"plots: {len(plots['files'])} files in {Path(args.out) / 'plots'}")
-    return EXIT_FAILED if result.status == "error" else EXIT_OK
+    if result.status == "error":
+        return EXIT_FAILED
+    if args.fail_on_fall and result.summary.get("fell") is True:
+        return EXIT_FELL
+    return EXIT_OK
 
 
 def command_check(args) -> int:

@@ -36,7 +36,7 @@ MACRO_STEP_S = 0.03
 
 
 class StairSensor(LeafSystem):
-    """The plant's stair sensor (components/terrain.py): the stance ankle -> the tread under it
+    """The plant's stair sensor (core/terrain.py): the stance ankle -> the tread under it
     and the next one (the only terrain the controller learns)."""
 
     def __init__(self, terrain: Terrain):

@@ -8,7 +8,7 @@
 - `Faulty`: passes a number through and fails on purpose at a given time (an exception, a
   KeyboardInterrupt, or a NaN output), to test what the master does then.
 
-All of them follow components/component.py: parameters in a frozen dataclass, class-level port
+All of them follow interface/component.py: parameters in a frozen dataclass, class-level port
 table, state in `self._state` (saved by get_state / set_state).
 """
 

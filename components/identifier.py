@@ -3,7 +3,7 @@
 The paper (Section 4): RBF networks trained off-line on a few hundred samples, then on-line (only
 the output weights), used by the NMPC as its prediction model, cascaded over the horizon. Here
 the network predicts the torque residual of the hand-derived model under the NMPC's own
-discretisation (components/rbf.py, docs/identifier.md):
+discretisation (core/rbf.py, docs/identifier.md):
 
     r = u_applied - ID_nominal(q_n, v_n, (v_{n+1} - v_n) / h)
 
@@ -54,7 +54,8 @@ class IdentifierParameters:
         "are small)", 1e-9)
     offline_data: str = parameter_field(
         "", "", "the off-line training data file (.npz with inputs (N, 15) and targets (N, 5), "
-        "made by app/identifier_data.py); empty: the shipped 400 samples")
+        "made by the project's identifier_data tool, not carried by the FMU); empty: the shipped "
+        "400 samples")
     offline_samples: int = parameter_field(400, "1", "off-line training samples, the first ones "
                                            "of the data file (paper: 400)",
                                            rbf.N_OUTPUT_WEIGHTS, 5000)
@@ -123,7 +124,7 @@ class Identifier(Component):
         *vector_ports("u", 5, "input", "N.m", "the torque the plant held over its last step "
                       "(plant.u_held)"),
         *vector_ports("rbf", rbf.NETWORK_SIZE, "output", "",
-                      "the network (components/rbf.py LAYOUT: normalisation, centres, widths, "
+                      "the network (core/rbf.py LAYOUT: normalisation, centres, widths, "
                       "output layer)"),
         Port("prediction_error_nm", "output", "Real", "N.m", 0.0,
              "RMS over the joints of the network's a-priori error on the last sample"),

@@ -68,8 +68,13 @@ def standing_posture(feet_apart: float = 0.28, hip_x: float = 0.14, hip_z: float
             float(math.atan2(knee_front[0] - front[0], knee_front[1] - front[1])))
 
 
+#: most steps up (and down) of random stairs: about 400 m of stairs, far more than a run
+#: walks; a bound so that a mistyped count cannot fill the memory at initialisation
+MAX_RANDOM_STAIRS = 1000
+
 #: The default initial posture: double support at rest, feet 0.28 m apart, hip at (0.14, 0.97) m
-#: above the rear ankle; about (27.0, -12.1, 0, -28.6, 10.6) deg, inside Table 2 (conventions.md).
+#: above the rear ankle; about (27.0, -12.1, 0, -28.6, 10.6) deg, inside Table 2
+#: (docs/conventions.md).
 DEFAULT_INITIAL_THETA = standing_posture()
 
 #: summary.json's `plant_event_log` keeps the last this many hybrid events (touchdowns, releases,
@@ -90,8 +95,10 @@ class PlantParameters:
     random_stairs_seed: int = parameter_field(-1, "", "seed of random stairs replacing `stairs` "
                                                       "(-1 = off)",
                                               minimum=-1)
-    random_stairs_up: int = parameter_field(5, "1", "random stairs: steps up", minimum=0)
-    random_stairs_down: int = parameter_field(5, "1", "random stairs: steps down", minimum=0)
+    random_stairs_up: int = parameter_field(5, "1", "random stairs: steps up", minimum=0,
+                                            maximum=MAX_RANDOM_STAIRS)
+    random_stairs_down: int = parameter_field(5, "1", "random stairs: steps down", minimum=0,
+                                              maximum=MAX_RANDOM_STAIRS)
     random_rise_min: float = parameter_field(0.1, "m", "random stairs: smallest rise", 0.0, 0.35)
     random_rise_max: float = parameter_field(0.2, "m", "random stairs: largest rise", 0.0, 0.35)
     random_run_min: float = parameter_field(0.3, "m", "random stairs: shortest run", 0.2, 2.0)
@@ -108,7 +115,7 @@ class PlantParameters:
     push_start: float = parameter_field(1.0, "s", "start of the push")
     push_duration: float = parameter_field(0.0, "s", "duration of the push (0 = no push)", 0.0)
     initial_theta: tuple = parameter_field(DEFAULT_INITIAL_THETA, "rad",
-                                           "initial absolute link angles (conventions.md)")
+                                           "initial absolute link angles (docs/conventions.md)")
     initial_theta_dot: tuple = parameter_field((0.0,) * 5, "rad/s", "initial link angular "
                                                                     "velocities")
     initial_phase: str = parameter_field("double", "", '"single" or "double" support at the start')
@@ -200,7 +207,7 @@ def _integer(name, description, start=0) -> Port:
 
 INPUT_PORTS = (
     *vector_ports("u", 5, "input", "N.m", "joint torque, held over the macro step "
-                                          "(conventions.md)"),
+                                          "(docs/conventions.md)"),
     Port("torso_torque_ext", "input", "Real", "N.m", 0.0, "external torque on the torso (+theta3)"),
     Port("lift_off_request", "input", "Boolean", "", False,
          "true at a macro step's start ends double support at once"),

@@ -344,8 +344,16 @@ class ReferenceWalker(Component):
             self.outputs[f"u[{i + 1}]"] = float(u[i])
         self.outputs["lift_off_request"] = bool(request)
 
+    #: what the walker changes while it walks (its settings and model are fixed at initialize)
+    _WALKER_STATE = ("_phase_key", "_plan", "_first", "_last_split")
+
     def _get_state(self):
-        return copy.deepcopy(self.walker.__dict__)
+        """The walker's changing attributes only: plain data (its model holds CasADi functions,
+        which neither copy nor serialise)."""
+        return {name: copy.deepcopy(getattr(self.walker, name)) for name in self._WALKER_STATE
+                if hasattr(self.walker, name)}
 
     def _set_state(self, internal) -> None:
-        self.walker.__dict__.update(copy.deepcopy(internal))
+        for name in self._WALKER_STATE:
+            if name in internal:
+                setattr(self.walker, name, copy.deepcopy(internal[name]))

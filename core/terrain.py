@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import bisect
 import math
+import re
 from dataclasses import dataclass
 
 import numpy as np
@@ -70,6 +71,10 @@ class StairSensorReading:
                 "tread_ahead_depth": self.tread_ahead_depth}
 
 
+#: a decimal number in ASCII digits (float() also takes other scripts' digits, "1_0", "inf")
+_DECIMAL = re.compile(r"[+-]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?", re.ASCII)
+
+
 def parse_stairs(text: str) -> tuple[tuple[float, float], ...]:
     """`"0.15:0.35,0:1.0,-0.15:0.35"` -> ((0.15, 0.35), (0.0, 1.0), (-0.15, 0.35)), checked."""
     if not isinstance(text, str):
@@ -82,11 +87,11 @@ def parse_stairs(text: str) -> tuple[tuple[float, float], ...]:
         parts = item.strip().split(":")
         if len(parts) != 2:
             raise TerrainError(f'stairs pair {number} "{item.strip()}" is not "rise:run" (metres)')
-        try:
-            rise, run = float(parts[0]), float(parts[1])
-        except ValueError:
-            raise TerrainError(f'stairs pair {number} "{item.strip()}": '
-                               f'rise and run must be numbers in metres') from None
+        if not all(_DECIMAL.fullmatch(part.strip()) for part in parts):
+            raise TerrainError(f'stairs pair {number} "{item.strip()}": rise and run must be '
+                               "finite decimal numbers in metres, in ASCII digits (as 0.15 or "
+                               "-1.5e-1)")
+        rise, run = float(parts[0]), float(parts[1])
         check_pair(number, rise, run, item.strip())
         pairs.append((rise, run))
     return tuple(pairs)
@@ -98,14 +103,14 @@ def check_pair(number: int, rise: float, run: float, text: str | None = None) ->
     if not (math.isfinite(rise) and math.isfinite(run)):
         raise TerrainError(f"{label}: rise and run must be finite, got rise {rise!r}, run {run!r}")
     if abs(rise) > STAIR_RISE_MAX_M:
-        raise TerrainError(f"{label}: rise {rise:g} m is outside [-{STAIR_RISE_MAX_M:g}, "
+        raise TerrainError(f"{label}: rise {rise!r} m is outside [-{STAIR_RISE_MAX_M:g}, "
                            f"{STAIR_RISE_MAX_M:g}] m")
     if rise == 0.0:
         if run < FOOT_LENGTH_M:
-            raise TerrainError(f"{label}: a flat run of {run:g} m is shorter than the foot "
+            raise TerrainError(f"{label}: a flat run of {run!r} m is shorter than the foot "
                                f"({FOOT_LENGTH_M:g} m)")
     elif not STAIR_RUN_MIN_M <= run <= STAIR_RUN_MAX_M:
-        raise TerrainError(f"{label}: run {run:g} m is outside [{STAIR_RUN_MIN_M:g}, "
+        raise TerrainError(f"{label}: run {run!r} m is outside [{STAIR_RUN_MIN_M:g}, "
                            f"{STAIR_RUN_MAX_M:g}] m (a tread must hold the {FOOT_LENGTH_M:g} m "
                            f"foot)")
 

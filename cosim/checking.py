@@ -478,14 +478,18 @@ class _Checker:
         return list(unique.values())
 
     def output_size(self, start: int, stop: int, step: int, columns) -> None:
-        """A warning when results.csv would be very large (an estimate: ~20 bytes a value)."""
+        """A warning when results.csv would be very large (an estimate: ~20 bytes a value), an
+        error when it would be larger than OUTPUT_ERROR_BYTES."""
         rows = (stop - start) // step + 1
         size = rows * (len(columns) + 1) * 20
         if size > OUTPUT_WARNING_BYTES:
+            too_large = size > OUTPUT_ERROR_BYTES
+            limit = (f", more than the {_bytes(OUTPUT_ERROR_BYTES)} a run may write"
+                     if too_large else "")
             self.error(f"stop_time = {self.config.stop_time:g} s: {rows:.3g} rows of "
                        f"{len(columns) + 1} columns, results.csv would be about "
-                       f"{_bytes(size)}; lower stop_time or record fewer ports",
-                       where="stop_time", severity="warning")
+                       f"{_bytes(size)}{limit}; lower stop_time or record fewer ports",
+                       where="stop_time", severity="error" if too_large else "warning")
 
     def config_ordered(self, plans):
         return [(name, plans[name]) for name in self.config.instances if name in plans]
@@ -543,6 +547,8 @@ class _Checker:
 MAX_TICKS = 2**63 - 1
 #: results.csv larger than this (estimated) gets a warning before the run
 OUTPUT_WARNING_BYTES = 2 * 1024**3
+#: results.csv larger than this (estimated) is a config error: no run is meant to write that
+OUTPUT_ERROR_BYTES = 10**12
 
 
 def _bytes(size: float) -> str:

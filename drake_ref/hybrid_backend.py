@@ -63,7 +63,7 @@ class DrakeIntegration:
     def from_settings(cls, settings: IntegrationSettings | None) -> "DrakeIntegration":
         """The Drake settings for the Plant's integrator settings: the step cap is the smaller of
         ``max_step`` and the default cap; the accuracy is the default (see
-        docs/drake_hybrid_plant.md: Drake's accuracy is not scipy's rtol)."""
+        docs/drake_reference.md: Drake's accuracy is not scipy's rtol)."""
         default = cls()
         if settings is None:
             return default

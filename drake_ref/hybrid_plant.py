@@ -27,7 +27,7 @@ Phases and events (the same rules as the hand-derived backend, docs/plant.md):
   zero from above, reset ``lift_off_reset``; or ``lift_off_request`` at initialization (the
   start of a macro step, ``lift_off_on_request``). Both call ``relabel``: theta and theta_dot
   reversed, the stance ankle moves to the old front ankle, the other physical leg is in stance.
-- the assumptions of components/plant_checks.py: witness ``assumption_margin`` (the smallest
+- the assumptions of core/plant_checks.py: witness ``assumption_margin`` (the smallest
   margin) reaches zero from above, reset ``fall_reset``: the state is held from then on.
 - at every segment start (initialization and after each reset): the margins are checked, and a
   double support whose rear foot is already unloaded lifts off at once (``settle``).
@@ -175,16 +175,16 @@ class DrakeHybridBiped(LeafSystem):
     Parameters
     ----------
     terrain:
-        The stairs (components/terrain.py); flat ground by default.
+        The stairs (core/terrain.py); flat ground by default.
     checks:
-        Limits and tolerances of components/plant_checks.py (friction, hip height, foot length...).
+        Limits and tolerances of core/plant_checks.py (friction, hip height, foot length...).
     link_masses_kg, link_inertias_kgm2:
         Masses (kg) and inertias about each COM (kg m^2) of the five links in theta order; None
         keeps biped.sdf's (Table 1). The geometry (lengths, COM positions) is always the file's.
     gravity_mps2:
         Magnitude of gravity (m/s^2), along -z.
     macro_step_s, latch_delay_s:
-        For a Diagram with a sampled controller (drake_ref/closed_loop.py): also latch the joint
+        For a Diagram with a sampled controller (app/drake_diagram.py): also latch the joint
         torques and apply a requested lift-off periodically, every `macro_step_s` from
         `latch_delay_s` on (the controller's discrete update at the same instant runs after the
         unrestricted updates, hence the small delay). None (default): only at initialization, as
@@ -398,7 +398,7 @@ class DrakeHybridBiped(LeafSystem):
 
     def contact_sample(self, time, theta, theta_dot, stance_ankle, mode: HybridMode,
                        torso_torque: float) -> tuple[ContactSample, Evaluation]:
-        """The world-frame `ContactSample` of components/plant_checks.py, and the evaluation."""
+        """The world-frame `ContactSample` of core/plant_checks.py, and the evaluation."""
         value = self.evaluate(theta, theta_dot, mode.torques, torso_torque, mode.phase)
         ax, az = float(stance_ankle[0]), float(stance_ankle[1])
         points = {"stance_ankle": (ax, az)}

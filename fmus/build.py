@@ -8,15 +8,21 @@ An FMU holds (docs/fmus.md): modelDescription.xml (written by `ComponentSlave.to
 port table); binaries/linux64/<Class>.so, fmus/native/fmi2_python.c compiled for this FMU's
 package; resources/<package>/, a copy of the biped_cosim sub-packages the component imports (found
 in a fresh interpreter) under a package name unique to the FMU (`biped_fmu_plant_3f2a9c01d4`: all
-Python FMUs in one process share one interpreter); resources/requirements.txt, the third-party
-distributions that code imports, with the project's lower bounds; resources/biped_fmu.json (the
-component, GUID, port-table digest, versions built with).
+Python FMUs in one process share one interpreter); resources/requirements.txt, the distributions
+of every third-party module that copy imports (a static scan of its import statements, so an
+import inside a function counts too), with the project's lower bounds; resources/biped_fmu.json
+(the component, GUID, port-table digest, versions built with, the default experiment).
+
+The default experiment steps by the component's own macro step (its `macro_step_parameter`'s
+default, else 0.03 s) and stops after a whole number of those steps; a component with a
+`macro_step_parameter` declares canHandleVariableCommunicationStepSize="false".
 
 `cached_fmu(spec, cache_dir)` builds an FMU once per content hash and reuses it.
 """
 
 from __future__ import annotations
 
+import ast
 import hashlib
 import importlib
 import importlib.metadata
@@ -39,8 +45,8 @@ from xml.etree import ElementTree
 import biped_cosim
 
 from biped_cosim.interface.registry import registered_components
-from biped_cosim.fmus.slave import (SPEC_FILE, SPEC_FORMAT, FmuSpecError, import_component,
-                                    port_table_digest)
+from biped_cosim.fmus.slave import (DEFAULT_STEP_SIZE, DEFAULT_STOP_TIME, SPEC_FILE, SPEC_FORMAT,
+                                    FmuSpecError, import_component, port_table_digest)
 
 def project_components() -> dict[str, str]:
     """The components `biped-cosim fmus build` builds by default: every registered component
@@ -49,10 +55,10 @@ def project_components() -> dict[str, str]:
 
 
 #: Bumped whenever the generated code, the binary or the slave's variable layout changes.
-WRAPPER_VERSION = "3"
+WRAPPER_VERSION = "4"
 NATIVE_SOURCE = Path(__file__).resolve().parent / "native" / "fmi2_python.c"
 #: the fmus/ modules an FMU runs (the others are the host's: builder, FMPy adapter, SSP)
-FMU_MODULES = ("__init__.py", "slave.py", "fmi2.py")
+FMU_MODULES = ("__init__.py", "slave.py", "fmi2.py", "state_data.py")
 PLATFORM = "linux64"
 
 
@@ -135,43 +141,45 @@ def _subpackage_dirs() -> dict[str, Path]:
     return dirs
 
 
-def _closure(spec: str) -> tuple[list[str], list[str]]:
-    """(biped_cosim sub-packages, third-party top-level modules) that importing the component
-    and the FMU side of fmus/ loads, found in a fresh interpreter; plus the third-party modules
-    the loaded project files import anywhere (also inside functions)."""
+def _closure(spec: str) -> list[str]:
+    """The biped_cosim sub-packages that importing the component and the FMU side of fmus/
+    loads, found in a fresh interpreter (the FMU carries each of them whole)."""
     module = spec.partition(":")[0]
     probe = (
-        "import ast, importlib, json, sys\n"
+        "import importlib, json, sys\n"
         f"importlib.import_module({module!r})\n"
         "import biped_cosim.fmus.fmi2, biped_cosim.fmus.slave\n"
-        "own = sorted({n.split('.')[1] for n in sys.modules if n.startswith('biped_cosim.')})\n"
-        "files = [m.__file__ for n, m in list(sys.modules.items())\n"
-        "         if n.startswith('biped_cosim') and getattr(m, '__file__', None)]\n"
-        "third = set()\n"
-        "for f in files:\n"
-        "    for node in ast.walk(ast.parse(open(f, encoding='utf-8').read())):\n"
-        "        if isinstance(node, ast.Import):\n"
-        "            third |= {a.name.split('.')[0] for a in node.names}\n"
-        "        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:\n"
-        "            third.add(node.module.split('.')[0])\n"
-        "third = sorted(m for m in third if m not in sys.stdlib_module_names\n"
-        "               and m != 'biped_cosim' and m not in ('fmpy',))\n"
-        "print(json.dumps([own, third]))\n")
+        "print(json.dumps(sorted({n.split('.')[1] for n in sys.modules\n"
+        "                         if n.startswith('biped_cosim.')})))\n")
     environment = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in sys.path if p)}
     result = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
                             timeout=300, env=environment)
     if result.returncode != 0:
         raise FmuBuildError(f'importing the component "{spec}" in a fresh interpreter failed: '
                             f"{result.stderr.strip().splitlines()[-1:]}")
-    own, third = json.loads(result.stdout.strip().splitlines()[-1])
-    if "fmus" not in own:
-        own.append("fmus")
-    return sorted(set(own) | {"interface"}), third
+    own = json.loads(result.stdout.strip().splitlines()[-1])
+    return sorted(set(own) | {"fmus", "interface"})
+
+
+def imported_modules(directory: Path, package: str) -> list[str]:
+    """The third-party top-level modules that the .py files under `directory` import anywhere
+    (also inside functions and under `if`): a static scan of their import statements, without
+    the standard library and the FMU's own `package`."""
+    found = set()
+    for path in sorted(directory.rglob("*.py")):
+        tree = ast.parse(path.read_text(encoding="utf-8"), filename=str(path))
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Import):
+                found |= {alias.name.split(".")[0] for alias in node.names}
+            elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+                found.add(node.module.split(".")[0])
+    return sorted(m for m in found if m not in sys.stdlib_module_names and m != package)
 
 
 def requirements_of(modules: list[str]) -> tuple[list[str], dict[str, str]]:
-    """(requirement lines, {distribution: version built with}) of third-party modules: the
-    project's own lower bound where it declares one, else the version built with."""
+    """(requirement lines, {distribution: version built with}) of third-party top-level modules:
+    the project's own lower bound where it declares one, else the version built with. A module
+    no installed distribution provides is an FmuBuildError."""
     by_module = importlib.metadata.packages_distributions()
     declared = {}
     for line in importlib.metadata.requires("biped-cosim") or []:
@@ -181,7 +189,11 @@ def requirements_of(modules: list[str]) -> tuple[list[str], dict[str, str]]:
         declared[name.strip().lower()] = bound.strip()
     lines, built = [], {}
     for module in modules:
-        for distribution in by_module.get(module, []):
+        if not by_module.get(module):
+            raise FmuBuildError(f'the FMU\'s code imports "{module}", which no installed '
+                                "distribution provides: install it, so that the FMU's "
+                                "requirements.txt can name it")
+        for distribution in by_module[module]:
             version = importlib.metadata.version(distribution)
             built[distribution] = version
             bound = declared.get(distribution.lower()) or version
@@ -234,63 +246,123 @@ def _compile(package: str, target: Path) -> None:
         raise FmuBuildError(f"compiling {NATIVE_SOURCE.name} failed: {result.stderr.strip()}")
 
 
+def default_experiment(cls, stop_time: float | None = None) -> tuple[float, float]:
+    """(step size, stop time) in s of the FMU's DefaultExperiment: the component's own macro
+    step (the default of its `macro_step_parameter`) or DEFAULT_STEP_SIZE, and the whole number
+    of those steps nearest to `stop_time` (default DEFAULT_STOP_TIME; at least one step), so
+    that a host stepping by the step size ends exactly on the stop time."""
+    step = DEFAULT_STEP_SIZE
+    parameter = getattr(cls, "macro_step_parameter", None)
+    if parameter:
+        step = float(next(p.start for p in cls.ports() if p.name == parameter))
+    wanted = DEFAULT_STOP_TIME if stop_time is None else float(stop_time)
+    steps = max(1, round(wanted / step))
+    return step, round(steps * step, 9)
+
+
+def handles_variable_step_size(cls) -> bool:
+    """canHandleVariableCommunicationStepSize: false for a component that steps only by its own
+    macro step (it declares a `macro_step_parameter`), true otherwise."""
+    return not getattr(cls, "macro_step_parameter", None)
+
+
+def _model_description(resources: Path, identifier: str, variable_step: bool) -> bytes:
+    """modelDescription.xml of the FMU whose resources are in `resources`."""
+    from biped_cosim.fmus.slave import ComponentSlave
+    slave = ComponentSlave(instance_name="modelDescription", resources=str(resources))
+    slave.modelName = identifier
+    xml = slave.to_xml({"canGetAndSetFMUstate": True, "canSerializeFMUstate": True,
+                        "canHandleVariableCommunicationStepSize": variable_step,
+                        "needsExecutionTool": False,
+                        "canBeInstantiatedOnlyOncePerProcess": False})
+    xml.set("generationTool", f"biped-cosim {project_version()} (fmus/build.py)")
+    xml.set("generationDateAndTime", "1970-01-01T00:00:00Z")
+    _carry_documentation(xml, resources.parent / "documentation")
+    return minidom.parseString(ElementTree.tostring(xml, "UTF-8")).toprettyxml(encoding="UTF-8")
+
+
+#: a project document cited in a description ("docs/nmpc.md")
+DOCUMENT_REFERENCE = re.compile(r"\bdocs/([A-Za-z0-9_.-]+\.md)\b")
+
+
+def _carry_documentation(xml: ElementTree.Element, documentation: Path) -> None:
+    """Copy every project document that a description in `xml` cites ("docs/X.md") into the
+    FMU's documentation/ folder (FMI 2.0's place for it) and cite it there ("documentation/X.md"),
+    so that a description names only files the FMU carries. A document that is not there to copy
+    (an installed project without docs/) stays cited as it is."""
+    source = Path(biped_cosim.__file__).resolve().parent.parent / "docs"
+    for element in xml.iter():
+        text = element.get("description")
+        if not text or "docs/" not in text:
+            continue
+        for name in sorted(set(DOCUMENT_REFERENCE.findall(text))):
+            if not (source / name).is_file():
+                continue
+            documentation.mkdir(exist_ok=True)
+            shutil.copyfile(source / name, documentation / name)
+            text = re.sub(rf"\bdocs/{re.escape(name)}\b", f"documentation/{name}", text)
+        element.set("description", text)
+
+
+def _write_resources(resources: Path, package: str, subpackages: list[str],
+                     spec_data: dict) -> None:
+    """resources/: the code (renamed import root), then requirements.txt derived from what that
+    code imports, and biped_fmu.json (spec_data, with the requirements added)."""
+    _vendor(package, subpackages, resources)
+    requirements, built_with = requirements_of(imported_modules(resources / package, package))
+    spec_data.update(requirements=requirements, built_with=built_with)
+    (resources / SPEC_FILE).write_text(json.dumps(spec_data, indent=2) + "\n", encoding="utf-8")
+    (resources / "requirements.txt").write_text(
+        "# Python requirements of this FMU (checked at fmi2Instantiate): the distributions of "
+        "what its code imports\n" + "".join(f"{line}\n" for line in requirements),
+        encoding="utf-8")
+
+
 def build_fmu(spec: str, out_dir: str | Path, *, filename: str | None = None,
               stop_time: float | None = None) -> Path:
     """Build the FMU of component `spec` ("module:Class" or a project_components() name) into
-    out_dir (default file name: the class name + ".fmu"); returns its path."""
+    out_dir (default file name: the class name + ".fmu"); returns its path. `stop_time` (s):
+    the default experiment's, rounded to a whole number of the component's macro steps."""
     if platform.system() != "Linux" or sys.maxsize <= 2**32:
         raise FmuBuildError("FMUs are built for linux64 only (the platform they are tested on)")
     spec = resolve_spec(spec)
     inputs = fmu_inputs(spec)
+    cls = import_component(spec, in_fmu=False)
     identifier = inputs["model_identifier"]
     digest = content_hash(inputs)
     package = f"biped_fmu_{identifier.lower()}_{digest[:10]}"
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     target = out / (filename or f"{identifier}.fmu")
-    subpackages, third_party = _closure(spec)
-    requirements, built_with = requirements_of(third_party)
+    subpackages = _closure(spec)
     module = spec.partition(":")[0]
     inside = (f"{package}{module[len('biped_cosim'):]}:{spec.partition(':')[2]}"
               if module.startswith("biped_cosim.") else spec)
+    step, stop = default_experiment(cls, stop_time)
     spec_data = {**inputs, "package": package, "component_in_fmu": inside,
                  "guid": "{" + str(uuid.UUID(digest[:32])) + "}",
-                 "platforms": [PLATFORM], "requirements": requirements, "built_with": built_with,
-                 "subpackages": subpackages}
-    if stop_time is not None:
-        spec_data["stop_time"] = float(stop_time)
+                 "platforms": [PLATFORM], "subpackages": subpackages,
+                 "step_size": step, "stop_time": stop}
     with tempfile.TemporaryDirectory(prefix="biped_fmu_") as work:
         work_dir = Path(work)
         resources = work_dir / "resources"
         resources.mkdir()
-        (resources / SPEC_FILE).write_text(json.dumps(spec_data, indent=2) + "\n", encoding="utf-8")
-        (resources / "requirements.txt").write_text(
-            "# Python requirements of this FMU (checked at fmi2Instantiate)\n"
-            + "".join(f"{line}\n" for line in requirements), encoding="utf-8")
-        _vendor(package, subpackages, resources)
+        _write_resources(resources, package, subpackages, spec_data)
         binary = work_dir / f"{identifier}.so"
         _compile(package, binary)
         try:
-            from biped_cosim.fmus.slave import ComponentSlave
-            slave = ComponentSlave(instance_name="modelDescription", resources=str(resources))
-            slave.modelName = identifier
-            xml = slave.to_xml({"canGetAndSetFMUstate": True, "canSerializeFMUstate": True,
-                                "canHandleVariableCommunicationStepSize": True,
-                                "needsExecutionTool": False,
-                                "canBeInstantiatedOnlyOncePerProcess": False})
+            text = _model_description(resources, identifier, handles_variable_step_size(cls))
         except Exception as error:  # noqa: BLE001 - named with the component
             raise FmuBuildError(f'writing the model description of "{spec}" failed: '
                                 f"{type(error).__name__}: {error}") from error
-        xml.set("generationTool", f"biped-cosim {project_version()} (fmus/build.py)")
-        xml.set("generationDateAndTime", "1970-01-01T00:00:00Z")
-        text = minidom.parseString(ElementTree.tostring(xml, "UTF-8")).toprettyxml(encoding="UTF-8")
         temporary = target.with_name(f".{target.name}.{os.getpid()}.partial")  # then one rename
         with zipfile.ZipFile(temporary, "w", zipfile.ZIP_DEFLATED) as archive:
             archive.writestr("modelDescription.xml", text)
             archive.write(binary, f"binaries/{PLATFORM}/{identifier}.so")
-            for path in sorted(resources.rglob("*")):
-                if path.is_file():
-                    archive.write(path, f"resources/{path.relative_to(resources).as_posix()}")
+            for folder in (resources, work_dir / "documentation"):
+                for path in sorted(folder.rglob("*")):
+                    if path.is_file():
+                        archive.write(path, f"{folder.name}/{path.relative_to(folder).as_posix()}")
         os.replace(temporary, target)
     return target
 

@@ -20,7 +20,9 @@ logs to the host's logger and returns the status. So every decision is made here
   fell) makes that fmi2DoStep return fmi2Discard, fmi2GetBooleanStatus(fmi2Terminated) true,
   and logs the reason; its outputs keep their last values and can still be read;
 * non-finite or non-positive step sizes, steps ending beyond the clock's range (2**53 ns, about
-  104 days) and non-finite start times are refused with fmi2Error.
+  104 days), start times that are not finite, negative or beyond that range, stop times that
+  are not finite or beyond it, and a stop time before the start time are refused with
+  fmi2Error (fmi2SetupExperiment), the message naming the value.
 
 Nothing here raises into the C layer: an unexpected exception is caught, logged and returned as
 fmi2Error. Statuses are FMI 2.0's: 0 OK, 1 Warning, 2 Discard, 3 Error, 4 Fatal.
@@ -70,6 +72,13 @@ def instantiate(name: str, fmu_type: int, guid: str, resource_uri: str, resource
         logs.append((ERROR, "logStatusError", f"fmi2Instantiate of {name!r}: {message}"))
         return ERROR, None, logs
     try:
+        # the requirements first: the FMU's own modules import them (slave.py: pythonfmu, numpy)
+        missing = check_requirements(Path(resources or ".") / REQUIREMENTS_FILE)
+        if missing:
+            return refuse("the Python environment running this FMU lacks what it declares in "
+                          f"resources/{REQUIREMENTS_FILE}: " + "; ".join(missing)
+                          + ". Install them in that environment (pip install -r "
+                          f"resources/{REQUIREMENTS_FILE}), see docs/fmus.md")
         from biped_cosim.fmus.slave import read_spec
         spec = read_spec(resources)
         if fmu_type != CO_SIMULATION:
@@ -83,13 +92,13 @@ def instantiate(name: str, fmu_type: int, guid: str, resource_uri: str, resource
         if spec.get("python") not in (None, here):
             return refuse(f"its binary is built for CPython {spec['python']}, this host runs "
                           f"Python {here} ({sys.executable})")
-        missing = check_requirements(Path(resources) / REQUIREMENTS_FILE)
-        if missing:
-            return refuse("the Python environment running this FMU lacks what it declares in "
-                          f"resources/{REQUIREMENTS_FILE}: " + "; ".join(missing)
-                          + ". Install them in that environment (pip install -r "
-                          f"resources/{REQUIREMENTS_FILE}), see docs/fmus.md")
         instance = FmiInstance(name, resources, bool(logging_on))
+    except ModuleNotFoundError as error:  # installed by name, yet not importable here
+        return refuse(f'the FMU\'s Python code cannot import the module "{error.name}" in '
+                      f"{sys.executable} ({error}): install the FMU's requirements in that "
+                      f"environment (pip install -r resources/{REQUIREMENTS_FILE}: "
+                      f"{_requirement_names(Path(resources or '.') / REQUIREMENTS_FILE)}), see "
+                      "docs/fmus.md")
     except BaseException as error:  # noqa: BLE001 - returned as a status, never raised
         return refuse(f"{type(error).__name__}: {error}")
     return OK, instance, logs + instance.take_logs()
@@ -115,6 +124,16 @@ def check_requirements(path: Path) -> list[str]:
         if operator and not _version_ok(have, operator, wanted):
             problems.append(f"{name} {have} is installed, the FMU needs {name}{operator}{wanted}")
     return problems
+
+
+def _requirement_names(path: Path) -> str:
+    """The requirement lines of `path`, comma-separated ("" when it cannot be read)."""
+    try:
+        lines = path.read_text(encoding="utf-8").splitlines()
+    except OSError:
+        return ""
+    return ", ".join(line.strip() for line in lines
+                     if line.strip() and not line.lstrip().startswith("#"))
 
 
 def _split_requirement(line: str) -> tuple[str, str, str]:
@@ -217,11 +236,10 @@ class FmiInstance:
 
     def setup_experiment(self, tolerance_defined: int, tolerance: float, start_time: float,
                          stop_time_defined: int, stop_time: float):
+        """Keep the start time (s); refuse times the FMU's clock cannot count (see
+        check_experiment_times). The tolerance is not used (the FMU steps with its own)."""
         def body():
-            if not math.isfinite(start_time):
-                raise FmiCallError(f"startTime must be finite, got {start_time!r}")
-            if stop_time_defined and not (math.isfinite(stop_time) and stop_time >= start_time):
-                raise FmiCallError(f"stopTime must be finite and >= startTime, got {stop_time!r}")
+            check_experiment_times(start_time, stop_time if stop_time_defined else None)
             self.slave.setup_experiment(start_time)
             self.last_successful_time = self.slave.start_time
         return self._run("fmi2SetupExperiment", body, states=("instantiated",))
@@ -376,6 +394,23 @@ class FmiInstance:
 
     def summary_json(self) -> str:  # convenience for hosts in this process
         return json.dumps(self.slave.summary())
+
+
+def check_experiment_times(start_time: float, stop_time: float | None) -> None:
+    """FmiCallError naming the bad value unless start_time (s) is finite, not negative and
+    inside the clock's range (t < 2**53 ns), and stop_time (s; None: not defined) is finite,
+    inside that range and not before start_time."""
+    if not (math.isfinite(start_time) and 0.0 <= start_time < CLOCK_RANGE_S):
+        raise FmiCallError(f"startTime = {start_time!r} s is not a time the FMU can start at: it "
+                           f"must be finite, >= 0 s and below {CLOCK_RANGE_S:.0f} s (whole "
+                           "nanoseconds below 2**53 ns)")
+    if stop_time is None:
+        return
+    if not (math.isfinite(stop_time) and abs(stop_time) < CLOCK_RANGE_S):
+        raise FmiCallError(f"stopTime = {stop_time!r} s must be finite and below "
+                           f"{CLOCK_RANGE_S:.0f} s")
+    if stop_time < start_time:
+        raise FmiCallError(f"stopTime = {stop_time!r} s is before startTime = {start_time!r} s")
 
 
 class _Status(tuple):

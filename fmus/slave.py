@@ -39,10 +39,11 @@ that forms t_n or h in floating point hands the component the same floats as the
 A `terminal` output (see biped_cosim.interface.component.Port) that becomes true or non-zero ends
 the component's run: `termination_reason()` says so, with the component's String outputs.
 
-FMU state (fmi2GetFMUstate / fmi2SerializeFMUstate): the component's own `get_state()` bytes with
-a small header (pickle), not pythonfmu's default JSON of the registered variables, so internal
-state (integrator state, RBF weights, solver warm starts...) survives a save and restore. The
-state is a pickle: restore only states you made.
+FMU state (fmi2GetFMUstate / fmi2SerializeFMUstate): the component's own snapshot
+(`get_state_data()`: integrator state, RBF weights, solver warm starts...) with the slave's, as
+data only (fmus/state_data.py: a header with the format, GUID and port-table digest, checked
+before anything else is read, then JSON; never a pickle), so a state handed to the FMU cannot run
+code: fmi2DeSerializeFMUstate and fmi2SetFMUstate refuse anything else with fmi2Error.
 
 Errors are exceptions here; `FmiInstance` turns them into statuses. Failures of the component
 (initialisation, a step...) are also kept in `last_errors()` for a host in the same process,
@@ -55,7 +56,6 @@ import hashlib
 import importlib
 import json
 import math
-import pickle
 import sys
 import threading
 import traceback
@@ -67,11 +67,11 @@ from xml.etree.ElementTree import Element, SubElement
 from pythonfmu import Boolean, DefaultExperiment, Fmi2Slave, Integer, Real, String
 from pythonfmu.enums import Fmi2Causality, Fmi2Initial, Fmi2Status, Fmi2Variability
 
+from biped_cosim.fmus.state_data import StateDataError, decode_state, encode_state
 from biped_cosim.interface.component import Component, ComponentError, Port, check_value
 
 SPEC_FILE = "biped_fmu.json"
 SPEC_FORMAT = 2
-STATE_FORMAT = 2
 SUMMARY_VARIABLE = "component_summary_json"
 INITIAL_VALUES_VARIABLE = "component_initial_values_json"
 SUMMARY_ERROR_KEY = "__summary_error__"
@@ -94,6 +94,8 @@ BASE_UNITS: dict[str, dict[str, str]] = {
     "J": {"kg": "1", "m": "2", "s": "-2"},
     "W": {"kg": "1", "m": "2", "s": "-3"}, "ms": {"s": "1", "factor": "0.001"},
     "Hz": {"s": "-1"}, "1/s": {"s": "-1"},
+    "1/m^2": {"m": "-2"}, "s^2/m^2": {"m": "-2", "s": "2"},
+    "1/(N.m)^2": {"kg": "-2", "m": "-4", "s": "4"},
 }
 
 
@@ -430,26 +432,48 @@ class ComponentSlave(Fmi2Slave):
         except BaseException as error:  # recorded; terminate must not fail the host
             self.report("terminate", error)
 
-    # -- FMU state: the component's own bytes ------------------------------------------------
+    # -- FMU state: plain data (fmus/state_data.py), never a pickle ---------------------------
+    def _component_state(self) -> Any:
+        """The component's snapshot as data: `get_state_data()`, or the bytes of a component
+        that keeps its own get_state (it decodes them itself)."""
+        if type(self.component).get_state is Component.get_state:
+            return {"data": self.component.get_state_data()}
+        return {"bytes": bytes(self.component.get_state())}
+
+    def _restore_component_state(self, state: dict) -> None:
+        if "data" in state:
+            self.component.set_state_data(state["data"])
+        else:
+            self.component.set_state(state["bytes"])
+
     def get_fmu_state(self, payload: dict) -> bytes:
-        return pickle.dumps({
-            "format": STATE_FORMAT, "component": self.spec["component"],
-            "port_table_digest": self.spec["port_table_digest"], "running": self.running,
+        snapshot = {
+            "component": self.spec["component"], "running": self.running,
             "initializing": self.initializing, "start_time": self.start_time,
             "parameters": dict(self.staged_parameters), "inputs_set": dict(self.inputs_set),
             "initial_values_json": self.initial_values_json, "payload": payload,
-            "component_state": self.component.get_state() if self.running else None})
+            "component_state": self._component_state() if self.running else None}
+        try:
+            return encode_state(snapshot, self.spec.get("guid") or "",
+                                self.spec["port_table_digest"])
+        except StateDataError as error:
+            raise ComponentError(f"{self.instance_name}: the state of {self.spec['component']} "
+                                 f"cannot be saved as data: {error}") from error
 
     def check_fmu_state(self, data: bytes) -> dict:
+        """The snapshot in serialized state bytes: the header (format, GUID, port table) is
+        checked before the body is read, and the body is data only (JSON, no pickle)."""
         try:
-            snapshot = pickle.loads(bytes(data))
-        except Exception as error:  # noqa: BLE001 - reported as a bad state
+            snapshot = decode_state(data, self.spec.get("guid") or "",
+                                    self.spec["port_table_digest"])
+        except (StateDataError, RecursionError) as error:
             raise ComponentError(f"{self.instance_name}: not an FMU state of this FMU: "
-                                 f"{type(error).__name__}: {error}") from error
-        if (not isinstance(snapshot, dict) or snapshot.get("format") != STATE_FORMAT
-                or snapshot.get("port_table_digest") != self.spec["port_table_digest"]):
-            raise ComponentError(f"{self.instance_name}: the FMU state was not made by an FMU of "
-                                 f'{self.spec["component"]} with this port table')
+                                 f"{error}") from None
+        expected = {"component", "running", "initializing", "start_time", "parameters",
+                    "inputs_set", "initial_values_json", "payload", "component_state"}
+        if not isinstance(snapshot, dict) or set(snapshot) != expected:
+            raise ComponentError(f"{self.instance_name}: the FMU state does not hold the fields "
+                                 f"of a state of {self.spec['component']}")
         return snapshot
 
     def set_fmu_state(self, data: bytes) -> dict:
@@ -460,7 +484,7 @@ class ComponentSlave(Fmi2Slave):
                 if snapshot["parameters"]:
                     self.component.set_parameters(dict(snapshot["parameters"]))
                 self.component.initialize(snapshot["start_time"])
-            self.component.set_state(snapshot["component_state"])
+            self._restore_component_state(snapshot["component_state"])
         else:
             if self.component.initialized:
                 self.component.terminate()

@@ -360,12 +360,21 @@ class Component:
 
     # -- state save / restore -------------------------------------------------------------
     def get_state(self) -> bytes:
-        """An opaque snapshot (bytes) of everything the component needs to continue."""
-        return pickle.dumps({"time": self.time, "inputs": self.inputs, "outputs": self.outputs,
-                             "internal": self._get_state()})
+        """An opaque snapshot (bytes) of everything the component needs to continue, for this
+        process (a pickle of `get_state_data()`: restore only snapshots you made)."""
+        return pickle.dumps(self.get_state_data())
 
     def set_state(self, state: bytes) -> None:
-        snapshot = pickle.loads(state)
+        self.set_state_data(pickle.loads(state))
+
+    def get_state_data(self) -> dict:
+        """The snapshot as plain data: {"time" (s), "inputs", "outputs", "internal" (from
+        `_get_state`)}; what an FMU serialises without pickle (fmus/state_data.py)."""
+        return {"time": self.time, "inputs": dict(self.inputs), "outputs": dict(self.outputs),
+                "internal": self._get_state()}
+
+    def set_state_data(self, snapshot: dict) -> None:
+        """Restore a `get_state_data()` snapshot."""
         self.time = snapshot["time"]
         self.inputs = dict(snapshot["inputs"])
         self.outputs = dict(snapshot["outputs"])

@@ -224,3 +224,47 @@ def test_progress_bar_draws_only_on_a_terminal():
     bar.update(1.5, 50)
     bar.close()
     assert quiet.getvalue() == ""
+
+
+# -- python -m biped_cosim, --version, the exit status of a fall, the help texts ---------------
+REFERENCE_WALKER = str(EXAMPLES / "reference_walker.toml")
+#: a push that topples the reference walker within its first steps
+TOPPLING_PUSH = ("--set", "plant.push_torque=400", "--set", "plant.push_start=0.06",
+                 "--set", "plant.push_duration=0.5")
+
+
+def test_python_dash_m_biped_cosim_is_the_command_line_and_prints_the_version():
+    import importlib.metadata
+    completed = subprocess.run([sys.executable, "-m", "biped_cosim", "--version"],
+                               capture_output=True, text=True, timeout=60)
+    assert completed.returncode == 0, completed.stderr
+    assert completed.stdout.strip() == f"biped-cosim {importlib.metadata.version('biped-cosim')}"
+    completed = subprocess.run([sys.executable, "-m", "biped_cosim", "check", OSCILLATOR],
+                               capture_output=True, text=True, timeout=60)
+    assert completed.returncode == 0, completed.stderr
+
+
+def test_a_fall_exits_3_with_fail_on_fall_and_0_without(tmp_path, capsys):
+    status, out, err = run_cli(capsys, "run", REFERENCE_WALKER, "--out", str(tmp_path / "a"),
+                               "--stop-time", "1.5", "--no-plots", *TOPPLING_PUSH,
+                               "--fail-on-fall")
+    assert status == 3, out + err
+    assert json.loads((tmp_path / "a" / "summary.json").read_text())["fell"] is True
+    status, out, err = run_cli(capsys, "run", REFERENCE_WALKER, "--out", str(tmp_path / "b"),
+                               "--stop-time", "1.5", "--no-plots", *TOPPLING_PUSH)
+    assert status == 0, out + err
+    status, out, err = run_cli(capsys, "run", OSCILLATOR, "--out", str(tmp_path / "c"),
+                               "--stop-time", "0.3", "--no-plots", "--fail-on-fall")
+    assert status == 0, out + err  # no plant, no fall
+
+
+def test_the_help_texts_say_what_config_run_takes_and_how_fmus_are_built(capsys):
+    import pytest
+    for argv in (["run", "--help"], ["fmus", "build", "--help"], ["--help"]):
+        with pytest.raises(SystemExit) as done:
+            main(argv)
+        assert done.value.code == 0
+    text = " ".join(capsys.readouterr().out.split())
+    assert "a TOML config or an .ssp archive" in text
+    assert "3 the robot fell and --fail-on-fall was given" in text
+    assert "PythonFMU)" not in text and "resources/requirements.txt" in text

@@ -128,11 +128,17 @@ def test_validate_to_an_unwritable_path_fails_before_validating(tmp_path, capsys
     assert f"{tmp_path / 'missing'} does not exist" in capsys.readouterr().err
 
 
-def test_a_stop_time_that_would_fill_the_disk_is_warned_about(tmp_path):
-    system = load_system(OSCILLATOR, stop_time=3e8)
+def test_a_stop_time_that_would_fill_the_disk_is_warned_about_or_refused(tmp_path):
+    system = load_system(OSCILLATOR, stop_time=3e7)
     (warning,) = [w for w in system.warnings if "results.csv would be about" in w.message]
-    assert "stop_time = 3e+08 s: 1e+10 rows of 6 columns" in warning.message
-    assert "TB" in warning.message
+    assert "stop_time = 3e+07 s: 1e+09 rows of 6 columns" in warning.message
+    assert "120 GB" in warning.message
+    (issue,) = errors_of(OSCILLATOR, stop_time=3e8)  # before: a warning only
+    assert issue.where == "stop_time"
+    assert ("stop_time = 3e+08 s: 1e+10 rows of 6 columns, results.csv would be about 1.2 TB, "
+            "more than the 1 TB a run may write") in issue.message
+    (issue,) = errors_of(BASE, stop_time=1e9)
+    assert "more than the 1 TB a run may write" in issue.message
     (issue,) = errors_of(OSCILLATOR, stop_time=3e10)  # past 64-bit nanoseconds: refused
     assert "stop_time = 3e+10 s is beyond the longest time" in issue.message
     assert not [w for w in load_system(OSCILLATOR).warnings if "would be about" in w.message]
@@ -160,3 +166,13 @@ def test_extends_to_a_missing_file_names_the_file_that_extends_it(tmp_path):
     config.write_text('extends = "nowhere.toml"\n')
     (issue,) = errors_of(config)
     assert issue.file == str(config.resolve()) and "nowhere.toml" in issue.message
+
+
+def test_a_random_stairs_count_that_would_fill_the_memory_is_refused_at_check():
+    """Before: accepted, then plant.initialize grew towards an out-of-memory kill."""
+    (issue,) = errors_of(BASE, ["plant.random_stairs_seed=1",
+                                "plant.random_stairs_up=1000000000"], stop_time=0.3)
+    assert issue.instance == "plant" and "random_stairs_up" in issue.message
+    assert "1000" in issue.message
+    load_system(BASE, ["plant.random_stairs_seed=1", "plant.random_stairs_up=1000"],
+                stop_time=0.3)

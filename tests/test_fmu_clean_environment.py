@@ -1,10 +1,11 @@
-"""The FMUs in a fresh virtual environment that has only FMPy and what the FMUs declare in
-resources/requirements.txt: not this project, no system site-packages.
+"""Each FMU in a fresh virtual environment that has only FMPy and what that FMU declares in
+resources/requirements.txt: not this project, no system site-packages, no other FMU's needs.
 
     .venv/bin/python -m pytest -m slow tests/test_fmu_clean_environment.py
 
-The environment is built once per test session (pip installs from its cache or the configured
-index: about a minute); without network or cache the tests are skipped, saying so.
+An environment is built once per test session and set of requirements (pip installs from its
+cache or the configured index: about a minute each); without network or cache the tests are
+skipped, saying so.
 """
 
 from __future__ import annotations
@@ -32,24 +33,40 @@ def requirements(path: Path) -> list[str]:
     return [line for line in text.splitlines() if line and not line.startswith("#")]
 
 
+class CleanEnvironments:
+    """Fresh venvs (no system site-packages), one per set of requirements: FMPy and what one FMU
+    declares in its requirements.txt, nothing else, so that an FMU missing a requirement fails
+    in its own environment (the union of every FMU's requirements would hide it)."""
+
+    def __init__(self, tmp_path_factory):
+        self.tmp_path_factory = tmp_path_factory
+        self.pythons: dict[frozenset[str], Path] = {}
+
+    def python_for(self, path: Path) -> Path:
+        wanted = frozenset({"fmpy", *requirements(path)})
+        if wanted not in self.pythons:
+            directory = self.tmp_path_factory.mktemp("clean_venv")
+            base = getattr(sys, "_base_executable", sys.executable)
+            subprocess.run([base, "-m", "venv", str(directory)], check=True, timeout=300)
+            python = directory / "bin" / "python"
+            result = subprocess.run([str(python), "-m", "pip", "install", "--quiet",
+                                     *sorted(wanted)], capture_output=True, text=True,
+                                    timeout=1200)
+            if result.returncode != 0:
+                pytest.skip(f"pip cannot install {sorted(wanted)} here: {result.stderr[-500:]}")
+            self.pythons[wanted] = python
+        return self.pythons[wanted]
+
+
 @pytest.fixture(scope="session")
-def clean_python(tmp_path_factory) -> Path:
-    """A fresh venv (no system site-packages) with FMPy and the FMUs' declared requirements."""
-    wanted = {"fmpy"}
-    for name in project_components():
-        try:
-            wanted.update(requirements(fmu(tmp_path_factory, name)))
-        except FmuBuildError:
-            continue
-    directory = tmp_path_factory.mktemp("clean_venv")
-    base = getattr(sys, "_base_executable", sys.executable)
-    subprocess.run([base, "-m", "venv", str(directory)], check=True, timeout=300)
-    python = directory / "bin" / "python"
-    result = subprocess.run([str(python), "-m", "pip", "install", "--quiet", *sorted(wanted)],
-                            capture_output=True, text=True, timeout=1200)
-    if result.returncode != 0:
-        pytest.skip(f"pip cannot install the FMUs' requirements here: {result.stderr[-500:]}")
-    return python
+def clean_environments(tmp_path_factory) -> CleanEnvironments:
+    return CleanEnvironments(tmp_path_factory)
+
+
+@pytest.fixture(scope="session")
+def clean_python(clean_environments, tmp_path_factory) -> Path:
+    """The clean environment of the Relay FMU (FMPy and the Relay's requirements)."""
+    return clean_environments.python_for(fmu(tmp_path_factory, "Relay"))
 
 
 def run_clean(python: Path, code: str, timeout: float = 900) -> subprocess.CompletedProcess:
@@ -68,11 +85,13 @@ def test_the_clean_environment_has_no_trace_of_the_project(clean_python):
 
 
 @pytest.mark.parametrize("name", list(project_components()))
-def test_each_fmu_simulates_in_the_clean_environment(clean_python, tmp_path_factory, name):
+def test_each_fmu_simulates_in_a_clean_environment_with_only_its_own_requirements(
+        clean_environments, tmp_path_factory, name):
     try:
         path = fmu(tmp_path_factory, name)
     except FmuBuildError as error:
         pytest.skip(f"{name} does not build at present: {error}")
+    clean_python = clean_environments.python_for(path)
     # inputs named like the plant's outputs get the plant's initial values (a standing robot)
     plant = Plant("plant")
     plant.initialize(0.0)

@@ -7,7 +7,9 @@ is exact (==): the FMU hands the component the same floats and returns its outpu
 
 from __future__ import annotations
 
+import ast
 import json
+import math
 import shutil
 import sys
 import tomllib
@@ -94,10 +96,7 @@ class Slave:
 # -- building and validity --------------------------------------------------------------------
 @pytest.mark.parametrize("name", list(project_components()))
 def test_every_project_fmu_passes_fmpy_validate(tmp_path_factory, name):
-    try:
-        path = fmu(tmp_path_factory, name)
-    except FmuBuildError as error:  # the NMPC is under development elsewhere
-        pytest.skip(f"{name} does not build at present: {error}")
+    path = fmu(tmp_path_factory, name)
     assert validate_fmu(str(path)) == []
 
 
@@ -277,10 +276,295 @@ def test_fmu_state_round_trip_keeps_the_component_internal_state(tmp_path_factor
         other.close()
 
 
+class _Exploit:
+    """A pickle payload that writes a marker file when unpickled."""
+
+    def __init__(self, marker: Path):
+        self.marker = marker
+
+    def __reduce__(self):
+        return (Path.write_text, (self.marker, "unpickled"))
+
+
+@pytest.mark.parametrize("form", ["bare pickle", "pickle after a valid header"])
+def test_a_crafted_pickle_state_executes_nothing_and_is_refused(tmp_path_factory, tmp_path,
+                                                                form):
+    """fmi2DeSerializeFMUstate reads data only: a pickle that would run code, given as a state
+    (alone, or as the body of a header naming this FMU's GUID and port table), returns
+    fmi2Error and runs nothing; the instance goes on."""
+    import pickle
+    from fmpy.fmi1 import FMICallException
+    marker = tmp_path / "marker.txt"
+    payload = pickle.dumps({"format": 2, "payload": _Exploit(marker)})
+    path = fmu(tmp_path_factory, "Oscillator")
+    slave = Slave(path, "oscillator")
+    try:
+        slave.start()
+        slave.fmu.doStep(0.0, 0.03)
+        good = slave.fmu.serializeFMUstate(slave.fmu.getFMUstate())
+        if form == "pickle after a valid header":
+            header = bytes(good).split(b"\n", 5)[:4]
+            payload = b"\n".join(header + [str(len(payload)).encode(), payload])
+        with pytest.raises(FMICallException) as refused:
+            slave.fmu.deSerializeFMUstate(payload)
+        assert refused.value.status == 3  # fmi2Error
+        assert not marker.exists()
+        assert any("not an FMU state of this FMU" in m for m in slave.messages), slave.messages
+        slave.fmu.doStep(0.03, 0.03)  # still stepping
+    finally:
+        slave.close()
+    assert not marker.exists()
+
+
+def test_a_state_of_another_fmu_is_refused_by_its_header(tmp_path_factory):
+    from fmpy.fmi1 import FMICallException
+    counter, relay = (Slave(fmu(tmp_path_factory, n), n.lower()) for n in ("Counter", "Relay"))
+    try:
+        counter.start()
+        relay.start()
+        data = counter.fmu.serializeFMUstate(counter.fmu.getFMUstate())
+        assert bytes(data).startswith(b"biped-cosim FMU state\n3\n{")
+        with pytest.raises(FMICallException):
+            relay.fmu.deSerializeFMUstate(data)
+        assert any("GUID" in m for m in relay.messages), relay.messages
+    finally:
+        counter.close()
+        relay.close()
+
+
+@pytest.mark.parametrize("name", ["ReferenceWalker", "Identifier", "Oscillator"])
+def test_a_serialized_state_restores_the_component_to_continue_the_same(tmp_path_factory, name):
+    """A state serialized after some steps (dataclasses, numpy arrays and scalars, tuples in it)
+    makes a second instance continue with the same outputs."""
+    path = fmu(tmp_path_factory, name)
+    plant = Plant("plant")
+    plant.initialize(0.0)
+    slave, other = Slave(path, "a"), Slave(path, "b")
+    try:
+        inputs = {v: plant.outputs[v] for v, variable in slave.variables.items()
+                  if variable.causality == "input" and v in plant.outputs}
+        for instance in (slave, other):
+            for key, value in inputs.items():
+                instance.set(key, value)
+            instance.start()
+        for n in range(4):
+            slave.fmu.doStep(n * 0.03, 0.03)
+        data = slave.fmu.serializeFMUstate(slave.fmu.getFMUstate())
+        restored = other.fmu.deSerializeFMUstate(data)
+        other.fmu.setFMUstate(restored)
+        for n in range(4, 7):
+            slave.fmu.doStep(n * 0.03, 0.03)
+            other.fmu.doStep(n * 0.03, 0.03)
+            assert other.outputs() == slave.outputs()
+    finally:
+        slave.close()
+        other.close()
+
+
 def test_times_are_snapped_to_whole_nanoseconds():
     assert on_nanosecond_grid(11 * 0.03) == 0.33 != 11 * 0.03  # 0.32999999999999996
     assert on_nanosecond_grid(30000000 / 1e9) == 0.03
     assert on_nanosecond_grid(1.2345e-10) == 1.2345e-10  # not near a whole nanosecond: unchanged
+
+
+# -- start and stop times (fmi2SetupExperiment) --------------------------------------------------
+def test_fmpy_simulate_from_a_start_time_other_than_zero_to_a_stop_time_steps_the_fmu_from_there(
+        tmp_path_factory):
+    """simulate_fmu passes start and stop time through fmi2SetupExperiment: the Counter reports
+    the start time at initialisation and each step's current_time after it."""
+    result = fmpy.simulate_fmu(str(fmu(tmp_path_factory, "Counter")), start_time=0.5,
+                               stop_time=0.62, output_interval=0.03,
+                               output=["step_start", "step_size", "count"])
+    times = [on_nanosecond_grid(float(t)) for t in result["time"]]
+    assert times == [0.5, 0.53, 0.56, 0.59, 0.62]
+    assert result["step_start"][0] == 0.5 and result["step_size"][0] == 0.0
+    assert [on_nanosecond_grid(float(t)) for t in result["step_start"][1:]] == times[:-1]
+    assert list(result["count"]) == [0, 1, 2, 3, 4]
+
+
+@pytest.mark.parametrize("start, stop", [(0.25, None), (0.25, 2.0), (0.0, 3.0), (1.5, 1.5)])
+def test_setup_experiment_gives_the_fmu_its_start_time_with_or_without_a_stop_time(
+        tmp_path_factory, start, stop):
+    slave = Slave(fmu(tmp_path_factory, "Counter"), "counter")
+    try:
+        slave.fmu.setupExperiment(startTime=start, stopTime=stop)
+        slave.fmu.enterInitializationMode()
+        slave.fmu.exitInitializationMode()
+        assert slave.get("step_start") == start
+        slave.fmu.doStep(start, 0.03)
+        assert slave.get("step_start") == start and slave.get("count") == 1
+        assert slave.fmu.getRealStatus(2) == start + 0.03  # fmi2LastSuccessfulTime
+    finally:
+        slave.close()
+
+
+@pytest.mark.parametrize("start, stop, named", [
+    (math.nan, None, "startTime = nan s"), (math.inf, None, "startTime = inf s"),
+    (-math.inf, None, "startTime = -inf s"), (1e9, None, "startTime = 1000000000.0 s"),
+    (-1.0, None, "startTime = -1.0 s"), (-0.25, 2.0, "startTime = -0.25 s"),
+    (1.0, 0.5, "stopTime = 0.5 s is before startTime = 1.0 s"),
+    (0.0, math.nan, "stopTime = nan s"), (0.0, math.inf, "stopTime = inf s")])
+def test_setup_experiment_refuses_times_the_fmu_cannot_count_naming_the_value(
+        tmp_path_factory, start, stop, named):
+    """fmi2Error with a logged message naming the value; the instance can be set up again."""
+    from fmpy.fmi1 import FMICallException
+    slave = Slave(fmu(tmp_path_factory, "Counter"), "counter")
+    try:
+        with pytest.raises(FMICallException) as refused:
+            slave.fmu.setupExperiment(startTime=start, stopTime=stop)
+        assert refused.value.status == 3  # fmi2Error
+        assert any(m.startswith("fmi2SetupExperiment: ") and named in m for m in slave.messages), \
+            slave.messages
+        slave.fmu.setupExperiment(startTime=0.25)
+        slave.fmu.enterInitializationMode()
+        slave.fmu.exitInitializationMode()
+        assert slave.get("step_start") == 0.25
+    finally:
+        slave.close()
+
+
+# -- metadata: step sizes, default experiment, requirements ---------------------------------------
+def test_a_component_that_steps_only_by_its_own_macro_step_declares_no_variable_step_size(
+        tmp_path_factory):
+    from biped_cosim.components.identifier import Identifier
+    assert Identifier.macro_step_parameter == "step_s"
+    identifier = fmpy.read_model_description(str(fmu(tmp_path_factory, "Identifier")))
+    counter = fmpy.read_model_description(str(fmu(tmp_path_factory, "Counter")))
+    assert identifier.coSimulation.canHandleVariableCommunicationStepSize is False
+    assert counter.coSimulation.canHandleVariableCommunicationStepSize is True
+    assert float(identifier.defaultExperiment.stepSize) == 0.03  # its step_s default
+
+
+@pytest.mark.parametrize("name", sorted(project_components()))
+def test_the_default_experiment_is_a_whole_number_of_steps(name):
+    from biped_cosim.fmus.build import default_experiment
+    from biped_cosim.fmus.slave import import_component
+    step, stop = default_experiment(import_component(project_components()[name]))
+    steps = stop / step
+    assert step > 0 and steps >= 1 and abs(steps - round(steps)) < 1e-9, (step, stop)
+
+
+def test_plain_fmpy_simulate_of_the_identifier_fmu_writes_its_csv(tmp_path_factory, tmp_path):
+    """`fmpy simulate Identifier.fmu` with the FMU's default experiment (the Identifier refuses
+    any step but its 0.03 s): every step is 0.03 s and the CSV ends at the stop time."""
+    import subprocess
+    path = fmu(tmp_path_factory, "Identifier")
+    experiment = fmpy.read_model_description(str(path)).defaultExperiment
+    csv = tmp_path / "identifier.csv"
+    script = Path(sys.executable).parent / "fmpy"
+    completed = subprocess.run([str(script), "simulate", str(path), "--output-file", str(csv)],
+                               capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    assert completed.returncode == 0, completed.stdout[-2000:] + completed.stderr[-2000:]
+    rows = csv.read_text().splitlines()
+    steps = round(float(experiment.stopTime) / float(experiment.stepSize))
+    assert len(rows) == 1 + 1 + steps  # header, t0, one row a step
+    assert float(rows[-1].split(",")[0]) == pytest.approx(float(experiment.stopTime), abs=1e-9)
+
+
+def imports_of(sources: dict[str, str], package: str) -> set[str]:
+    """Third-party top-level modules imported anywhere in the Python sources {name: text}."""
+    found = set()
+    for name, text in sources.items():
+        for node in ast.walk(ast.parse(text, filename=name)):
+            if isinstance(node, ast.Import):
+                found |= {alias.name.split(".")[0] for alias in node.names}
+            elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+                found.add(node.module.split(".")[0])
+    return {m for m in found if m not in sys.stdlib_module_names and m != package}
+
+
+@pytest.mark.parametrize("name", list(project_components()))
+def test_each_fmu_requirements_cover_the_third_party_modules_its_code_imports(
+        tmp_path_factory, name):
+    """requirements.txt names the distribution of every third-party module that any file the FMU
+    carries imports (the Plant's code imports casadi and scipy inside functions)."""
+    import importlib.metadata
+    import re
+    path = fmu(tmp_path_factory, name)
+    with zipfile.ZipFile(path) as archive:
+        package = json.loads(archive.read("resources/biped_fmu.json"))["package"]
+        sources = {n: archive.read(n).decode("utf-8") for n in archive.namelist()
+                   if n.startswith(f"resources/{package}/") and n.endswith(".py")}
+        lines = archive.read("resources/requirements.txt").decode("utf-8").splitlines()
+    declared = {re.split(r"[<>=!~\[; ]", line)[0].lower() for line in lines
+                if line.strip() and not line.startswith("#")}
+    modules = imports_of(sources, package)
+    assert "numpy" in modules and sources
+    distributions = importlib.metadata.packages_distributions()
+    for module in sorted(modules):
+        provided_by = {d.lower() for d in distributions.get(module, [])}
+        assert provided_by & declared, (module, provided_by, sorted(declared))
+
+
+def test_a_module_no_installed_distribution_provides_is_a_build_error():
+    from biped_cosim.fmus.build import requirements_of
+    with pytest.raises(FmuBuildError, match='imports "no_such_module_xyz"'):
+        requirements_of(["numpy", "no_such_module_xyz"])
+    lines, built = requirements_of(["numpy", "casadi"])
+    assert [line.split(">=")[0] for line in lines] == ["casadi", "numpy"]
+
+
+@pytest.mark.parametrize("name", list(project_components()))
+def test_every_unit_of_every_fmu_has_a_base_unit(tmp_path_factory, name):
+    from xml.etree import ElementTree
+    path = fmu(tmp_path_factory, name)
+    with zipfile.ZipFile(path) as archive:
+        root = ElementTree.fromstring(archive.read("modelDescription.xml"))
+    units = root.findall("UnitDefinitions/Unit")
+    assert units or name in ("Counter", "Relay"), name
+    for unit in units:
+        assert unit.find("BaseUnit") is not None, unit.get("name")
+
+
+#: a file cited in a description: "docs/nmpc.md", "core/rbf.py", "lift_off.py"
+CITED_FILE = __import__("re").compile(
+    r"(?<![\w/.-])((?:[\w-]+/)*[\w-]+\.(?:py|md|npz|toml|json|csv))\b")
+
+
+@pytest.mark.parametrize("name", project_components())
+def test_descriptions_cite_only_files_the_fmu_carries(tmp_path_factory, name):
+    """Every file a description in modelDescription.xml names is in the FMU: at that path
+    (documentation/nmpc.md), or as the end of a path of the code it carries (core/rbf.py)."""
+    from xml.etree import ElementTree
+    path = fmu(tmp_path_factory, name)
+    with zipfile.ZipFile(path) as archive:
+        names = set(archive.namelist())
+        root = ElementTree.fromstring(archive.read("modelDescription.xml"))
+    missing = set()
+    for element in root.iter():
+        for cited in CITED_FILE.findall(element.get("description") or ""):
+            if cited not in names and not any(n.endswith("/" + cited) for n in names):
+                missing.add(cited)
+    assert not missing, sorted(missing)
+
+
+def test_a_missing_pythonfmu_is_named_at_instantiate(tmp_path_factory, tmp_path):
+    """pythonfmu installed by name but not importable (a broken install): fmi2Instantiate
+    returns NULL, and its message names the module and the FMU's requirements."""
+    import subprocess
+    import textwrap
+    path = fmu(tmp_path_factory, "Relay")
+    with zipfile.ZipFile(path) as archive:
+        archive.extractall(tmp_path / "relay")
+        spec = json.loads(archive.read("resources/biped_fmu.json"))
+    code = textwrap.dedent(f"""
+        import sys
+        sys.modules["pythonfmu"] = None  # import fails as if it were not installed
+        sys.path.insert(0, {str(tmp_path / "relay" / "resources")!r})
+        import importlib
+        fmi2 = importlib.import_module({spec["package"] + ".fmus.fmi2"!r})
+        status, instance, logs = fmi2.instantiate("relay", 1, {spec["guid"]!r}, "",
+                                                  {str(tmp_path / "relay" / "resources")!r}, 0, 0)
+        print(status, instance)
+        print(logs[-1][2])
+    """)
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                            timeout=120)
+    assert result.returncode == 0, result.stderr[-2000:]
+    status, message = result.stdout.splitlines()[0], result.stdout.splitlines()[-1]
+    assert status == "3 None"
+    assert 'cannot import the module "pythonfmu"' in message and "pythonfmu>=" in message, message
+    assert "requirements.txt" in message
 
 
 # -- FMU instances in the native master ---------------------------------------------------------

@@ -1,4 +1,4 @@
-"""The RBF network (components/rbf.py) and the identifier component (components/identifier.py)."""
+"""The RBF network (core/rbf.py) and the identifier component (components/identifier.py)."""
 
 import casadi as ca
 import numpy as np

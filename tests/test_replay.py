@@ -1,4 +1,4 @@
-"""`biped-cosim replay`: a Meshcat replay of a run (cosim/replay.py)."""
+"""`biped-cosim replay`: a Meshcat replay of a run (app/replay.py)."""
 
 import pytest
 

@@ -42,6 +42,15 @@ def test_height_at_a_riser_is_the_higher_tread_so_the_stair_edge_is_solid():
     ("0.1:2.5", ['pair 1', 'run 2.5 m']),
     ("0:0.1", ['pair 1', 'flat run of 0.1 m']),
     ("0.1:nan", ['pair 1', 'finite']),
+    # the value as given, not rounded to 0.35 (inside the range) by the message
+    ("0.3500001:0.3", ['pair 1', 'rise 0.3500001 m is outside [-0.35, 0.35] m']),
+    ("0.1:0.1999999", ['pair 1', 'run 0.1999999 m']),
+    # float() reads other scripts' digits, underscores and words: refused
+    ("0.\u0661:0.35", ['pair 1', 'ASCII digits']),
+    ("\uff10.1:0.35", ['pair 1', 'ASCII digits']),
+    ("0.1:0.3\u0665", ['pair 1', 'ASCII digits']),
+    ("0.1:0_35", ['pair 1', 'ASCII digits']),
+    ("0.1:infinity", ['pair 1', 'finite']),
 ])
 def test_bad_stairs_are_errors_naming_the_pair_and_the_value(text, words):
     with pytest.raises(TerrainError) as error:

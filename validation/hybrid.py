@@ -12,7 +12,7 @@ torque sequences the walkers sent.
 Why closed loop and not one torque sequence replayed open loop into both: the held torques do not
 stabilise the robot, and an unstable mode at about 9 1/s multiplies any difference by about
 3 every 0.12 s. Replaying the hand run's torques into the Drake plant, the difference grows from
-1e-14 to 4e-4 in 3 s (measured, docs/drake_hybrid_plant.md), a property of the open-loop robot,
+1e-14 to 4e-4 in 3 s (measured, docs/drake_reference.md), a property of the open-loop robot,
 not of the plants. In closed loop the walkers' torques differ by about 1e-11 N m, so both plants
 are driven by the same torque sequence to that level.
 

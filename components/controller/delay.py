@@ -7,7 +7,7 @@ step earlier. With `input_delay_steps = 1` the controller first predicts x(t_n+1
 that torque (and its lift-off request) with its own model, then solves the OCP from the
 prediction: the torque it sends is then computed for the interval it will drive.
 
-The prediction is the hybrid simulation of the plant component (components/hybrid_plant.py:
+The prediction is the hybrid simulation of the plant component (core/hybrid_plant.py:
 single support, touchdown, impact, double support, lift-off, relabelling) run on the controller's
 NOMINAL robot and on a terrain rebuilt from the treads the stair sensor has reported (the
 controller's TerrainView), never from the scenario. Its checks are relaxed (friction, hip height):

@@ -88,7 +88,7 @@ class Nmpc:
                      for phase in (SINGLE_SUPPORT, DOUBLE_SUPPORT)}
         self.solvers = {phase: make_solver(ocp) for phase, ocp in self.ocps.items()}
         self.projection = TorqueProjection(self.settings, self.model)
-        #: the identifier's RBF network (components/rbf.py), read by the "rbf" predictor; the
+        #: the identifier's RBF network (core/rbf.py), read by the "rbf" predictor; the
         #: Controller sets it from its rbf[...] inputs before every step
         self.network = np.zeros(rbf.NETWORK_SIZE)
         #: the external disturbance estimate (disturbance.py) for the torque projection, in the
@@ -574,7 +574,7 @@ class Controller(Component):
         Port("phase", "input", "Integer", "", 0, "0 single support, 1 double support", 0, 1),
         *(Port(name, "input", "Real", "m", 0.0, text) for name, text in _STAIR_INPUTS),
         *vector_ports("rbf", rbf.NETWORK_SIZE, "input", "",
-                      'the identifier\'s RBF network (components/rbf.py), used with model = "rbf"'),
+                      'the identifier\'s RBF network (core/rbf.py), used with model = "rbf"'),
         *vector_ports("u", 5, "output", "N.m", "joint torque"),
         Port("lift_off_request", "output", "Boolean", "", False,
              "true: end double support (lift the rear foot) at the end of this step"),

@@ -324,8 +324,10 @@ EXPORT fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean toleranceDefi
                                       fmi2Real startTime, fmi2Boolean stopTimeDefined, fmi2Real stopTime)
 {
     CHECK_INSTANCE(c)
+    /* the format follows the argument order: (toleranceDefined, tolerance, startTime,
+     * stopTimeDefined, stopTime) = (int, double, double, int, double) */
     status = call(self, "setup_experiment",
-                  Py_BuildValue("(ididd)", (int)toleranceDefined, tolerance, startTime,
+                  Py_BuildValue("(iddid)", (int)toleranceDefined, tolerance, startTime,
                                 (int)stopTimeDefined, stopTime), NULL);
     DONE
 }
