@@ -261,6 +261,18 @@ class BipedModel:
         change = jc @ (np.asarray(theta_dot_plus, float) - np.asarray(theta_dot_minus, float))
         return self.total_mass * change - np.asarray(front_impulse, float)
 
+    def rear_impulse_gain(self, theta) -> np.ndarray:
+        """A (2x2): the rear (stance) ankle's impulse under the pinned map (4) as a function of
+        the front one's, P_rear = A P_front, A = m J_com D^-1 J^T - I (N s per N s).
+
+        From (4), D (dq+ - dq-) = J^T P_front, and the robot's momentum change is P_front +
+        P_rear = m J_com (dq+ - dq-). A[1, 1] < 0 (the usual case for this robot,
+        docs/plant.md) means that a front impulse pushing up pulls the rear foot down."""
+        D = self.mass_matrix(theta)
+        J = self.swing_ankle_jacobian(theta)
+        jc = self._fast["com_jacobian"](theta)[0]
+        return self.total_mass * jc @ np.linalg.solve(D, J.T) - np.eye(2)
+
     def released_impact_map(self, theta, theta_dot_minus) -> tuple[np.ndarray, np.ndarray,
                                                                    np.ndarray]:
         """Plastic impact of the swing ankle with the stance (rear) ankle FREE (the extended model:
