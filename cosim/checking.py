@@ -123,6 +123,9 @@ class System:
                 name: {"component": plan.component, "kind": plan.source.kind,
                        "class": getattr(plan.source, "spec", None) if plan.source.kind == "python"
                        else None,
+                       # what an FMU instance runs, as its FMU says (cosim.sources.FmuSource)
+                       **({"fmu_component": getattr(plan.source, "component_spec", None)}
+                          if plan.source.kind == "fmu" else {}),
                        "parameters": dict(plan.all_parameters),
                        "parameters_set": dict(plan.parameters),
                        "inputs": dict(plan.input_values)}

@@ -147,12 +147,7 @@ def read_config_file(path: str | Path, _chain: tuple[Path, ...] = ()) -> dict:
     (SSP 1.0) reads as the config it describes (cosim.sources.ssp_config)."""
     path = Path(path)
     if path.suffix.lower() == ".ssp":  # an SSP 1.0 archive: its FMUs as instances
-        from biped_cosim.cosim.sources import SourceError, ssp_config
-        try:
-            return ssp_config(path)
-        except SourceError as error:
-            raise ConfigError([Issue("error", str(error), file=str(path))],
-                              headline=f"{path}: cannot read the system") from None
+        return _read_ssp(path)
     layers = [read_toml(path)]
     chain = [path.resolve()]
     while "extends" in layers[-1]:
@@ -168,12 +163,23 @@ def read_config_file(path: str | Path, _chain: tuple[Path, ...] = ()) -> dict:
                                  f"(at {current})")
         if not base_path.is_file():
             _extends_error(current, f'extends = "{base_name}": no such file {base_path}')
-        layers.append(read_toml(base_path))
+        layers.append(_read_ssp(base_path) if base_path.suffix.lower() == ".ssp"
+                      else read_toml(base_path))
         chain.append(base_path)
     merged: dict = {}
     for layer in reversed(layers):
         merged = merge_config(merged, layer)
     return merged
+
+
+def _read_ssp(path: Path) -> dict:
+    """The config an .ssp archive describes (it extends nothing); a ConfigError names it."""
+    from biped_cosim.cosim.sources import SourceError, ssp_config
+    try:
+        return ssp_config(path)
+    except SourceError as error:
+        raise ConfigError([Issue("error", str(error), file=str(path))],
+                          headline=f"{path}: cannot read the system") from None
 
 
 def _extends_error(file: Path, message: str):

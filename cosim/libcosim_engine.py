@@ -10,7 +10,10 @@ What a run does:
    ~/.cache/biped-cosim/fmus); an `.fmu` instance is used as it is.
 2. DIR/libcosim/OspSystemStructure.xml: every instance as a Simulator (its FMU, and the parameters
    and constant inputs the config sets as InitialValues), every scalar connection as a
-   VariableConnection, the macro step as BaseStepSize, algorithm fixedStep.
+   VariableConnection, the macro step as BaseStepSize, algorithm fixedStep. The FMUs are copied
+   next to it and named by relative paths (`Plant.fmu`), so DIR/libcosim/ is a libcosim
+   configuration that runs anywhere (no path into the FMU cache). An unchanged `.ssp` (no --set)
+   is run from the archive itself instead.
 3. libcosim loads it (a failure is a `LibcosimError` naming the file and libcosim's message, not
    libcosimpy's bare assert) and steps it one macro step at a time; after each step the recorded
    ports are read through a last-value observer into the engine's `view`, from which the run
@@ -41,6 +44,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import traceback
 from pathlib import Path
 from types import SimpleNamespace
@@ -81,7 +85,19 @@ def system_fmus(system: System, cache_dir: str | Path | None = None) -> dict[str
 # -- 2. the system structure ---------------------------------------------------------------
 def write_system_structure(system: System, fmus: dict[str, Path], path: Path) -> Path:
     """Write the OspSystemStructure.xml of `system` (parameters and constant inputs as
-    InitialValues, connections as VariableConnections); returns its path."""
+    InitialValues, connections as VariableConnections); returns its path. Each distinct FMU is
+    copied into the file's directory and named relative to it (module docstring)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    copies: dict[Path, str] = {}
+    for fmu in fmus.values():
+        resolved = Path(fmu).resolve()
+        if resolved not in copies:
+            stem, number = resolved.stem, 1
+            while f"{stem}.fmu" in copies.values():
+                number += 1
+                stem = f"{resolved.stem}_{number}"
+            copies[resolved] = f"{stem}.fmu"
+            shutil.copyfile(resolved, path.parent / copies[resolved])
     ElementTree.register_namespace("", OSP_NAMESPACE)
     root = ElementTree.Element(f"{{{OSP_NAMESPACE}}}OspSystemStructure", {"version": "0.1"})
     ElementTree.SubElement(root, "StartTime").text = format_seconds(system.start_ticks)
@@ -90,7 +106,7 @@ def write_system_structure(system: System, fmus: dict[str, Path], path: Path) ->
     simulators = ElementTree.SubElement(root, "Simulators")
     for name, plan in system.instances.items():
         simulator = ElementTree.SubElement(simulators, "Simulator", {
-            "name": name, "source": Path(fmus[name]).resolve().as_uri()})
+            "name": name, "source": copies[Path(fmus[name]).resolve()]})
         values = {**plan.parameters, **plan.input_values}
         if values:
             initial = ElementTree.SubElement(simulator, "InitialValues")
@@ -105,7 +121,6 @@ def write_system_structure(system: System, fmus: dict[str, Path], path: Path) ->
                                {"simulator": link.source, "name": link.output})
         ElementTree.SubElement(connection, "Variable",
                                {"simulator": link.target, "name": link.input})
-    path.parent.mkdir(parents=True, exist_ok=True)
     text = minidom.parseString(ElementTree.tostring(root, encoding="unicode")
                                ).toprettyxml(indent="  ")
     path.write_text(text, encoding="utf-8")
@@ -115,15 +130,16 @@ def write_system_structure(system: System, fmus: dict[str, Path], path: Path) ->
 # -- 3. loading and running -----------------------------------------------------------------
 def system_structure_file(system: System, fmus: dict[str, Path], osp_path: Path) -> Path:
     """The .ssp archive the system was read from, when the run is what it says (the same FMUs,
-    parameters and inputs: no --set); else `osp_path`, an OspSystemStructure.xml written here."""
+    and the parameters and inputs its SSD binds, the delay compensation included: no --set);
+    else `osp_path`, an OspSystemStructure.xml written here."""
     source = Path(system.config.file or "")
     if source.suffix.lower() == ".ssp" and source.is_file():
-        from biped_cosim.fmus.ssp import read_ssp
+        from biped_cosim.fmus.ssp import bindings_of, read_ssp
         instances = read_ssp(source)["instances"]
+        bound = bindings_of(source)
         if set(instances) == set(system.instances) and all(
                 Path(instances[name]["component"]) == Path(fmus[name]).resolve()
-                and {**instances[name].get("parameters", {}), **instances[name].get("inputs", {})}
-                == {**plan.parameters, **plan.input_values}
+                and bound.get(name, {}) == {**plan.parameters, **plan.input_values}
                 for name, plan in system.instances.items()):
             return source
     return write_system_structure(system, fmus, osp_path)

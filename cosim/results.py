@@ -166,15 +166,18 @@ def _note(notes: list | None, message: str) -> None:
 
 
 def find_instances(description: Mapping[str, Any], component_class: type) -> list[str]:
-    """The instances of a run (its run.json content) whose Python class is `component_class` or a
-    subclass of it, in the run's order: tools find the instances they draw by type, not name."""
+    """The instances of a run (its run.json content) that are a `component_class` (or a subclass),
+    in the run's order: tools find the instances they draw by what they are, not by name. What an
+    instance is: its `class` (a Python instance), or its `fmu_component`, the component its FMU
+    says it runs (an FMU built by biped-cosim, e.g. from an .ssp); older run.json files name the
+    class as the `component`."""
     wanted = f"{component_class.__module__}:{component_class.__qualname__}"
     names = []
     for name, instance in (description.get("instances") or {}).items():
         if not isinstance(instance, Mapping):
             continue
-        spec = instance.get("class")
-        if not isinstance(spec, str):  # older run.json files name the class as the component
+        spec = instance.get("class") or instance.get("fmu_component")
+        if not isinstance(spec, str):
             spec = instance.get("component")
         if not isinstance(spec, str) or ":" not in spec:
             continue

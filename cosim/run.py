@@ -140,15 +140,16 @@ def run_system(config: "str | Path | Mapping[str, Any] | SystemConfig | System",
 
 def with_delay_compensation(system: System, engine: str) -> System:
     """Under Jacobi stepping (algorithm = "jacobi", or the libcosim engine, which is Jacobi) every
-    link is one macro step late; a component that declares an `input_delay_parameter` and whose
-    config does not set it gets 1 (a predictive controller then predicts over that step). An
-    explicit setting in the config or --set wins."""
+    link is one macro step late; a component that declares an `input_delay_parameter` (a Python
+    class, or an FMU built by biped-cosim: cosim.sources) and whose config does not set it gets 1
+    (a predictive controller then predicts over that step). An explicit setting in the config or
+    --set wins. An .ssp reads as its config did (fmus/ssp.py), so it gets the same."""
     if engine != "libcosim" and system.algorithm != "jacobi":
         return system
     extra = {}
     for name, plan in system.instances.items():
-        parameter = getattr(getattr(plan.source, "cls", None), "input_delay_parameter", None)
-        if parameter and parameter not in plan.parameters:
+        parameter = getattr(plan.source, "input_delay_parameter", None)
+        if parameter and parameter in plan.ports and parameter not in plan.parameters:
             extra[f"{name}.{parameter}"] = 1
     return load_system(system.config, extra) if extra else system
 

@@ -4,15 +4,19 @@ A source answers `ports()` without instantiating anything (the port table is cla
 Python components and read from modelDescription.xml for FMUs), so that a whole system can be
 validated before any component exists. `instantiate(name)` makes the component; an FMU instance
 is an `biped_cosim.fmus.fmpy_component.FmuComponent` (the FMU run through FMPy, behind the same
-interface).
+interface). Both say what the instance is, `component_spec` ("module:Class": the class, or the
+component an FMU built by biped-cosim runs), and `input_delay_parameter` (what a Jacobi master
+sets, interface.component), so that a tool finds the plant in a run from an .ssp as in a run
+from its TOML config.
 """
 
 from __future__ import annotations
 
 import importlib
 import inspect
+import json
 import zipfile
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
@@ -39,6 +43,16 @@ class PythonSource:
 
     kind = "python"
 
+    @property
+    def component_spec(self) -> str:
+        """What the instance is: its class as "module:Class"."""
+        return self.spec
+
+    @property
+    def input_delay_parameter(self) -> str | None:
+        """The parameter a Jacobi master sets to 1 (the class's `input_delay_parameter`)."""
+        return getattr(self.cls, "input_delay_parameter", None)
+
     def ports(self) -> tuple[Port, ...]:
         return tuple(self.cls.ports())
 
@@ -61,15 +75,36 @@ class PythonSource:
         return None
 
 
+#: what an FMU built by biped-cosim declares about itself (fmus/build.py writes it)
+FMU_METADATA = "resources/biped_fmu.json"
+
+
 @dataclass(frozen=True)
 class FmuSource:
-    """An FMI 2.0 co-simulation FMU file; its ports come from its modelDescription.xml."""
+    """An FMI 2.0 co-simulation FMU file; its ports come from its modelDescription.xml, and what
+    it is from its FMU_METADATA when it has one (an FMU built by biped-cosim): `metadata` is that
+    JSON object, {} for any other FMU."""
 
     spec: str
     path: Path
     port_table: tuple[Port, ...]
+    metadata: dict = field(default_factory=dict, compare=False)
 
     kind = "fmu"
+
+    @property
+    def component_spec(self) -> str | None:
+        """What the instance is: the component the FMU runs ("module:Class", its metadata's
+        `component`), or None for an FMU that does not say."""
+        spec = self.metadata.get("component")
+        return spec if isinstance(spec, str) else None
+
+    @property
+    def input_delay_parameter(self) -> str | None:
+        """The parameter a Jacobi master sets to 1, as the FMU declares it (its metadata's
+        `input_delay_parameter`), else None."""
+        name = self.metadata.get("input_delay_parameter")
+        return name if isinstance(name, str) and name else None
 
     def ports(self) -> tuple[Port, ...]:
         return self.port_table
@@ -155,15 +190,23 @@ def _resolve_fmu(spec: str, base_dir: Path | None) -> FmuSource:
     try:
         with zipfile.ZipFile(path) as archive:
             text = archive.read("modelDescription.xml")
+            metadata = (archive.read(FMU_METADATA) if FMU_METADATA in archive.namelist()
+                        else b"{}")
     except (zipfile.BadZipFile, KeyError, OSError) as error:
         raise SourceError(f'FMU file "{spec}" is not an FMU (a zip with modelDescription.xml): '
                           f"{error}") from error
+    try:
+        declared = json.loads(metadata)
+    except ValueError as error:
+        raise SourceError(f'FMU file "{spec}": {FMU_METADATA} is not valid JSON: {error}') from None
+    if not isinstance(declared, dict):
+        raise SourceError(f'FMU file "{spec}": {FMU_METADATA} is not a JSON object')
     try:
         root = ElementTree.fromstring(text)
     except ElementTree.ParseError as error:
         raise SourceError(f'FMU file "{spec}": modelDescription.xml is not valid XML: '
                           f"{error}") from error
-    return FmuSource(spec, path, _ports_of_model_description(root))
+    return FmuSource(spec, path, _ports_of_model_description(root), declared)
 
 
 def _ports_of_model_description(root: ElementTree.Element) -> tuple[Port, ...]:

@@ -55,7 +55,7 @@ def project_components() -> dict[str, str]:
 
 
 #: Bumped whenever the generated code, the binary or the slave's variable layout changes.
-WRAPPER_VERSION = "4"
+WRAPPER_VERSION = "5"
 NATIVE_SOURCE = Path(__file__).resolve().parent / "native" / "fmi2_python.c"
 #: the fmus/ modules an FMU runs (the others are the host's: builder, FMPy adapter, SSP)
 FMU_MODULES = ("__init__.py", "slave.py", "fmi2.py", "state_data.py")
@@ -275,8 +275,8 @@ def _model_description(resources: Path, identifier: str, variable_step: bool) ->
                         "canHandleVariableCommunicationStepSize": variable_step,
                         "needsExecutionTool": False,
                         "canBeInstantiatedOnlyOncePerProcess": False})
+    # generationDateAndTime stays pythonfmu's: the time of this build (UTC), a true date
     xml.set("generationTool", f"biped-cosim {project_version()} (fmus/build.py)")
-    xml.set("generationDateAndTime", "1970-01-01T00:00:00Z")
     _carry_documentation(xml, resources.parent / "documentation")
     return minidom.parseString(ElementTree.tostring(xml, "UTF-8")).toprettyxml(encoding="UTF-8")
 
@@ -342,7 +342,10 @@ def build_fmu(spec: str, out_dir: str | Path, *, filename: str | None = None,
     spec_data = {**inputs, "package": package, "component_in_fmu": inside,
                  "guid": "{" + str(uuid.UUID(digest[:32])) + "}",
                  "platforms": [PLATFORM], "subpackages": subpackages,
-                 "step_size": step, "stop_time": stop}
+                 "step_size": step, "stop_time": stop,
+                 # what the component requires of a Jacobi master (interface.component), read
+                 # by the SSP export and by a master running the FMU (cosim.sources.FmuSource)
+                 "input_delay_parameter": getattr(cls, "input_delay_parameter", None)}
     with tempfile.TemporaryDirectory(prefix="biped_fmu_") as work:
         work_dir = Path(work)
         resources = work_dir / "resources"

@@ -371,15 +371,19 @@ class ComponentSlave(Fmi2Slave):
         instance, so the outputs at t0 are those of a component initialised with the inputs it
         finally holds, as under the native master. Most hosts (FMPy, the native master's FMU
         instances) read nothing before fmi2ExitInitializationMode: one initialisation.
+        The inputs set through FMI are given with `set_inputs`, as the native master gives a
+        Python component the outputs of the instances initialised before it: a component that
+        computes its first outputs from given inputs (the NMPC's first torques) does so here too.
         """
         component = self.component
         if component.initialized:
             fresh = self.component_class(self.instance_name)
-            fresh.inputs.update(self.inputs_set)
             component.terminate()
             component = self.component = fresh
         if self.staged_parameters:
             component.set_parameters(dict(self.staged_parameters))
+        if self.inputs_set:
+            component.set_inputs(dict(self.inputs_set))
         component.initialize(self.start_time)
         self.initializations += 1
         self.stale = False
