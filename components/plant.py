@@ -29,9 +29,9 @@ from biped_cosim.interface.component import (Component, ComponentError, Componen
                                              parameter_field, vector_ports)
 from biped_cosim.core.plant_backend import (DOUBLE_SUPPORT, SINGLE_SUPPORT, HybridBackend,
                                             HybridState, IntegrationSettings)
-from biped_cosim.core.plant_checks import (IMPACT_MODELS, CheckSettings, classify_landing,
-                                           stance_cop_x,
-                                           zmp_margin)
+from biped_cosim.core.plant_checks import (DEFAULT_IMPACT_DURATION_S, IMPACT_MODELS,
+                                           MAX_IMPACT_DURATION_S, CheckSettings,
+                                           classify_landing, stance_cop_x, zmp_margin)
 from biped_cosim.core.robot import RobotParameters
 from biped_cosim.core.terrain import (Terrain, TerrainError, format_stairs, parse_stairs,
                                       random_stairs)
@@ -143,6 +143,11 @@ class PlantParameters:
                                         'support leaves the ground) or "paper": both feet pinned '
                                         '(map (4)), a front foot unloading in double support is a '
                                         'fall')
+    impact_duration_s: float = parameter_field(
+        DEFAULT_IMPACT_DURATION_S, "s", 'impact_model "unilateral": how long a touchdown\'s impact '
+        "lasts (default: Drake's default contact for this robot; 0: an instant, the rigid limit "
+        "of map (4)); the rear foot stays down where its impulse plus this times its load before "
+        "the touchdown pushes (docs/plant.md)", 0.0, MAX_IMPACT_DURATION_S)
     min_sole_on_tread: float = parameter_field(1.0, "1", "least fraction of the sole on the tread "
                                                "at a landing (the toe may overhang the tread's "
                                                "end; the support polygon is the part on the tread)",
@@ -191,6 +196,7 @@ class PlantParameters:
                              force_tolerance=self.force_tolerance,
                              penetration_tolerance=self.penetration_tolerance,
                              impact_model=self.impact_model,
+                             impact_duration_s=self.impact_duration_s,
                              min_sole_on_tread=self.min_sole_on_tread)
 
     def integration_settings(self) -> IntegrationSettings:

@@ -481,9 +481,11 @@ class HandDerivedBackend:
         outcome and the stance ankle's impulse under the pinned map (N s)."""
         theta_dot_plus, impulse = self.model.impact_map(theta, theta_dot_minus)
         stance = self.model.rear_impact_impulse(theta, theta_dot_minus, theta_dot_plus, impulse)
+        before = self._sample_vector(SINGLE_SUPPORT, np.r_[theta, theta_dot_minus])
         outcome = resolve_impact((theta_dot_plus, impulse, stance),
                                  lambda: self.model.released_impact_map(theta, theta_dot_minus),
-                                 self.checks, released_foot=released_foot)
+                                 self.checks, released_foot=released_foot,
+                                 rear_load=before[_F_STANCE:_F_STANCE + 2])
         self.last_impact_outcome = outcome
         return outcome, stance
 

@@ -41,6 +41,12 @@ from biped_cosim.core.terrain import Terrain
 SINGLE_SUPPORT = 0
 DOUBLE_SUPPORT = 1
 IMPACT_MODELS = ("unilateral", "paper")
+#: s: the longest impact duration accepted (a touchdown is over within a few tens of ms)
+MAX_IMPACT_DURATION_S = 0.05
+#: s: the default impact duration: the median of Drake's compliant touchdowns of the README demo
+#: at the point stiffness Drake's MultibodyPlant gives this robot by default (its weight over the
+#: default penetration allowance of 1 mm: 4.9e5 N/m), critically damped (docs/plant.md)
+DEFAULT_IMPACT_DURATION_S = 0.007
 
 #: Link segments as (name, lower point, upper point) over the point names of `ContactSample.points`.
 LINK_SEGMENTS = (
@@ -68,6 +74,11 @@ class CheckSettings:
     #: "paper": both feet pinned at an impact (map (4)), a front normal force reaching zero is a
     #: fall
     impact_model: str = "unilateral"
+    #: s, "unilateral" only: how long a touchdown's impact lasts on the contact (0: an instant,
+    #: the rigid limit of map (4)). Over it the load that the stance foot carried just before the
+    #: touchdown acts with the impact's impulse, so the rear foot stays down where
+    #: P_rear + impact_duration_s F_rear- pushes (docs/plant.md, "The impact's duration")
+    impact_duration_s: float = DEFAULT_IMPACT_DURATION_S
     #: least fraction of the sole that must rest on the tread at a landing (1.0: the whole sole);
     #: the heel (the ankle) must always be on it, so only the toe may overhang a tread's end
     min_sole_on_tread: float = 1.0
@@ -76,6 +87,10 @@ class CheckSettings:
         if self.impact_model not in IMPACT_MODELS:
             raise ValueError(f'impact_model must be one of {IMPACT_MODELS}, got '
                              f'{self.impact_model!r}')
+        if not (math.isfinite(self.impact_duration_s)
+                and 0.0 <= self.impact_duration_s <= MAX_IMPACT_DURATION_S):
+            raise ValueError(f"impact_duration_s must be in [0, {MAX_IMPACT_DURATION_S:g}] s, got "
+                             f"{self.impact_duration_s!r}")
         if not 0.0 < self.min_sole_on_tread <= 1.0:
             raise ValueError(f"min_sole_on_tread must be in (0, 1], got {self.min_sole_on_tread!r}")
 
@@ -371,7 +386,8 @@ class ImpactOutcome:
 
     `released`: the rear (stance) foot leaves the ground at the impact (unilateral model), so
     single support on the new (front) foot follows; else both feet stay down (double support).
-    `rear_impulse` is the pinned rear ankle's impulse (zeros when released), `rear_velocity` the
+    `rear_impulse` is the pinned rear ankle's impulse over the impact (with its load over
+    `impact_duration_s`; zeros when released), `rear_velocity` the
     released rear ankle's velocity after the impact (zeros when pinned). `violation`: the fall
     reason when the impact is not consistent with a ground that only pushes (None when it is).
     """
@@ -384,21 +400,26 @@ class ImpactOutcome:
     violation: str | None
 
 
-def resolve_impact(pinned, release, settings: CheckSettings,
-                   released_foot: str = "rear foot") -> ImpactOutcome:
+def resolve_impact(pinned, release, settings: CheckSettings, released_foot: str = "rear foot",
+                   rear_load=(0.0, 0.0)) -> ImpactOutcome:
     """The impact's complementarity with a unilateral rear contact.
 
     `pinned` = (theta_dot_plus, front impulse, rear impulse) of the impact with both feet pinned
     (map (4) and the rear ankle's reaction impulse); `release()` -> (theta_dot_plus, front
     impulse, rear ankle velocity) of the impact with the rear foot free (the extended model),
     called only when needed. "paper": always pinned (map (4)); only the front impulse is checked.
-    "unilateral": pinned if the rear impulse pushes (P_z >= 0; then it must also lie inside the
-    friction cone, else the rear foot slips at the impact), else released, which needs the rear
-    foot to move up (v_z >= 0) and the front impulse to push inside its cone.
+    "unilateral": pinned if the rear foot's impulse over the impact pushes, P_z >= 0, with
+    P = the pinned rear impulse + settings.impact_duration_s * `rear_load` (the ground's force
+    (F_x, F_z) (N) on that foot just before the touchdown; an instant impact: P = the pinned
+    impulse); then P must also lie inside the friction cone, else the rear foot slips at the
+    impact. Else released, which needs the rear foot to move up (v_z >= 0) and the front impulse
+    to push inside its cone.
     """
     theta_dot, front, rear = pinned
     front = (float(front[0]), float(front[1]))
-    rear = (float(rear[0]), float(rear[1]))
+    duration = settings.impact_duration_s if settings.unilateral else 0.0
+    rear = (float(rear[0]) + duration * float(rear_load[0]),
+            float(rear[1]) + duration * float(rear_load[1]))
     tol = settings.impulse_tolerance
     mu = settings.friction_coefficient
     if not settings.unilateral or rear[1] >= -tol:

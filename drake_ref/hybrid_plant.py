@@ -604,7 +604,8 @@ class DrakeHybridBiped(LeafSystem):
         if reason is not None:
             self._fall(working, f"{reason} at t={working.time:.4f} s")
             return
-        outcome = self.unilateral_impact(theta, working.theta_dot)
+        outcome = self.unilateral_impact(theta, working.theta_dot,
+                                         rear_load=self._stance_load(working))
         if outcome.violation is not None:
             self._fall(working, f"{outcome.violation} at x={ankle[0]:.4f} m, t={working.time:.4f} "
                                 f"s")
@@ -634,9 +635,17 @@ class DrakeHybridBiped(LeafSystem):
         if working.touchdown_torques is not None:  # the controller's torque for after it
             working.mode = replace(working.mode, torques=working.touchdown_torques)
 
-    def unilateral_impact(self, theta, theta_dot_minus, released_foot: str = "rear foot"):
+    def _stance_load(self, working: _Working) -> np.ndarray:
+        """The ground's force (F_x, F_z) (N) on the stance foot in single support at the working
+        state with the torques in force (the load before a touchdown's impact)."""
+        return self.evaluate(working.theta, working.theta_dot, working.mode.torques,
+                             working.torso_torque, SINGLE_SUPPORT).stance_force
+
+    def unilateral_impact(self, theta, theta_dot_minus, released_foot: str = "rear foot",
+                          rear_load=(0.0, 0.0)):
         """`resolve_impact` on Drake's maps: map (4) from the pinned plant's D and J (the paper's),
-        the stance ankle's impulse and the released map from the free-ankle plant (floating.py)."""
+        the stance ankle's impulse and the released map from the free-ankle plant (floating.py);
+        `rear_load` (N): the staying foot's ground force before the impact (impact_duration_s)."""
         theta_dot_plus, impulse = self.impact_map(theta, theta_dot_minus)
         if self.checks.unilateral:
             rear = self.floating.impact(theta, theta_dot_minus, rear_pinned=True)[2]
@@ -648,7 +657,7 @@ class DrakeHybridBiped(LeafSystem):
                                                              rear_pinned=False)
             return after, front, velocity
         outcome = resolve_impact((theta_dot_plus, impulse, rear), release, self.checks,
-                                 released_foot)
+                                 released_foot, rear_load=rear_load)
         self.last_impact_outcome = outcome
         return outcome
 
@@ -660,7 +669,8 @@ class DrakeHybridBiped(LeafSystem):
         if reason is not None:
             self._fall(working, f"{BEHIND}: {reason} at t={working.time:.4f} s")
             return
-        outcome = self.unilateral_impact(working.theta, working.theta_dot, "front foot")
+        outcome = self.unilateral_impact(working.theta, working.theta_dot, "front foot",
+                                         rear_load=self._stance_load(working))
         if outcome.violation is not None:
             self._fall(working, f"{BEHIND}: {outcome.violation} at x={ankle[0]:.4f} m, "
                        f"t={working.time:.4f} s")

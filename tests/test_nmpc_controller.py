@@ -123,8 +123,9 @@ def test_the_leg_exchange_rule_walks_through_released_touchdowns_on_unilateral_c
     """lift_off_rule = "at_impact" on the plant's unilateral contacts: each touchdown pulls the rear
     foot and releases it, the controller sends the new stance leg's torque for after it
     (u_touchdown), and the released foot does not come back down; the foothold is behind the
-    capture point. With the default rule the same touchdown chatters (docs/campaign.md)."""
-    plant, controller, loop = make_loop({"impact_model": "unilateral"},
+    capture point. With the default rule the same touchdown chatters. The instant impact (the
+    rigid limit, impact_duration_s = 0): on the default contact the rear foot stays down."""
+    plant, controller, loop = make_loop({"impact_model": "unilateral", "impact_duration_s": 0.0},
                                         {"lift_off_rule": "at_impact"})
     assert controller.nmpc.foothold_offset_m == -FOOTHOLD_OFFSET_M < 0.0
     commands = loop.run(2.1)

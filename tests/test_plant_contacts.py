@@ -15,6 +15,9 @@ from biped_cosim.validation.checks import sample_states
 from plant_situations import MODEL, dsp_torques, make_plant, recording, set_torques
 
 PUSHED_WALK = dict(push_torque=15.0, push_start=0.715, push_duration=0.1)
+#: the instant impact (the rigid limit): its touchdown at 1.0707 s releases the rear foot (with
+#: the default impact duration the rear foot's load keeps it down: test_impact_duration.py)
+INSTANT = dict(impact_duration_s=0.0)
 
 
 # -- the impact maps ----------------------------------------------------------------------------
@@ -66,7 +69,7 @@ def test_resolve_impact_pins_a_pushed_rear_foot_and_releases_a_pulled_one():
 # -- the transitions in the plant ---------------------------------------------------------------
 @pytest.mark.parametrize("backend", ["hand", "drake"])
 def test_a_touchdown_that_would_pull_the_rear_foot_releases_it_and_it_relands(backend):
-    plant = make_plant(backend=backend, **PUSHED_WALK)
+    plant = make_plant(backend=backend, **INSTANT, **PUSHED_WALK)
     events = recording(plant)
     walk(plant, duration=1.08)
     kinds = [e.kind for e in events]
@@ -88,7 +91,7 @@ def test_a_touchdown_that_would_pull_the_rear_foot_releases_it_and_it_relands(ba
 def test_a_release_holds_the_controllers_torque_for_after_it(backend):
     """u_touchdown (valid) replaces the relabelled held torque at a release, on both backends."""
     from biped_cosim.core.plant_backend import relabel_torques
-    plant = make_plant(backend=backend, **PUSHED_WALK)
+    plant = make_plant(backend=backend, **INSTANT, **PUSHED_WALK)
     release_u = (0.0, 11.0, -12.0, 13.0, -14.0)
     plant.set_inputs({**{f"u_touchdown[{i + 1}]": v for i, v in enumerate(release_u)},
                       "u_touchdown_valid": True})
@@ -128,7 +131,7 @@ def test_a_pinned_touchdown_holds_the_controllers_torque_for_the_double_support(
 
 
 def test_the_released_rear_foot_leaves_upward_and_single_support_follows_on_the_new_foot():
-    plant = make_plant(**PUSHED_WALK)
+    plant = make_plant(**INSTANT, **PUSHED_WALK)
     events = recording(plant)
     walk(plant, duration=1.08)      # the touchdown at 1.0707 s
     release = next(e for e in events if e.kind == "release_rear")

@@ -208,8 +208,13 @@ def _initial_phase_double(parameters: dict | None) -> bool:
 UNILATERAL_SCENARIOS = {
     # a small push at 0.715 s: the first touchdown (1.07 s) would pull the rear foot down, so it
     # is released, comes back down 4 ms later (the front foot then leaves) and so on
-    "released_rear_foot": (dict(push_torque=15.0, push_start=0.715, push_duration=0.1), 45,
+    "released_rear_foot": (dict(push_torque=15.0, push_start=0.715, push_duration=0.1,
+                                impact_duration_s=0.0), 45,
                            ("touchdown", "release_rear", "relanding_rear")),
+    # the same touchdown on the default contact (an impact of DEFAULT_IMPACT_DURATION_S): the rear
+    # foot's load keeps it down, double support follows
+    "lasting_impact": (dict(push_torque=15.0, push_start=0.715, push_duration=0.1), 45,
+                       ("touchdown", "lift_off_request")),
     # 300 N m forward on the torso in the initial double support: the front foot unloads at once
     "front_foot_lift_off": (dict(push_torque=300.0, push_start=0.1, push_duration=0.15), 6,
                             ("lift_off_front",)),
