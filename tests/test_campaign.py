@@ -63,7 +63,7 @@ def test_fall_reasons_fall_into_named_bins():
     assert fall_category("something new") == "other"
 
 
-#: fall reasons of docs/data_campaign_before_random_full.json and the bins it gave them
+#: fall reasons of tests/data/campaign_before_random_full.json and the bins it gave them
 CAMPAIGN_REASONS = {
     "touchdown impulse outside the friction cone: |P_x| = 2.152 N.s > mu P_z = 1.378 N.s (the "
     "foot would slip at impact) at x=2.0343 m, t=5.1476 s": "touchdown impulse slips",
