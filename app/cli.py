@@ -16,12 +16,16 @@
     python -m biped_cosim ...                              the same command line
 
 CONFIG is a TOML config or an SSP 1.0 archive (.ssp, e.g. written by `fmus build --ssp`).
-Exit status: 0 completed or stopped by a stop condition (also after a fall), 1 the run failed (an
-error inside a component; results.csv and summary.json are still written), 2 a usage or config
-error (every config problem is printed), 3 the robot fell (summary.json's "fell" is true) and
-`run --fail-on-fall` was given, 130 interrupted by Ctrl-C (results so far are written).
-SIGTERM and SIGHUP end a run as Ctrl-C does (status "interrupted", every completed row and
-summary.json written, exit 130). A second run into a directory a run is using is refused (exit 2).
+Exit status: 0 completed or stopped by a stop condition (also after a fall, and when a plot
+failed), 1 the run failed (an error inside a component, or results.csv could not be written:
+results.csv and summary.json are still written), 2 a usage or config error (every config problem
+is printed; also an output directory without room for the run's record), 3 the robot fell
+(summary.json's "fell" is true) and `run --fail-on-fall` was given, 130 interrupted by Ctrl-C
+(results so far are written). SIGTERM and SIGHUP end a run as Ctrl-C does (status
+"interrupted", every completed row and summary.json written, exit 130); one inherited as
+ignored (nohup) stays ignored; a signal before a run starts is one line and exit 130, one after
+its record is written changes nothing (`main`). A second run into a directory a run is using is
+refused (exit 2).
 plot, replay and analyze lyapunov say when a run directory holds a partial run.
 Errors print one readable message; set BIPED_COSIM_DEBUG=1 to see the traceback as well.
 """
@@ -32,11 +36,11 @@ import argparse
 import importlib
 import importlib.util
 import os
-import signal
 import sys
-import threading
 import traceback
 from pathlib import Path
+
+from biped_cosim.cosim.interrupts import InterruptGuard, signal_label
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_FELL, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
 
@@ -200,21 +204,27 @@ def command_run(args) -> int:
     system = _load(args)
     if not args.quiet:
         _print_warnings(system)
+    interrupts = getattr(args, "interrupts", None)
+    if interrupts is not None:
+        interrupts.raise_if_signalled()  # one that a library swallowed while loading
     try:
         result = run_system(system, args.out, engine=args.engine,
                             progress=False if args.quiet else None,
-                            plots=plot_run)
+                            plots=plot_run, interrupts=interrupts)
     except RunDirectoryError as error:
         raise CliError(f"run: {error}") from None
     except RunInterrupted as interrupted:
         print(describe_end(interrupted.result), file=sys.stderr)
         return EXIT_INTERRUPTED
+    # from here on the run's record is final (the guard settled): a signal changes nothing
     if not args.quiet:  # warnings of the engine itself (libcosim: Gauss-Seidel run as Jacobi...)
         known = {str(w) for w in system.warnings}
         for warning in result.summary.get("warnings", []):
             if warning not in known:
                 print(f"biped-cosim: warning: {warning}", file=sys.stderr)
     print(describe_end(result), file=sys.stderr if result.status == "error" else sys.stdout)
+    if result.summary.get("record_note"):
+        print(f"biped-cosim: warning: {result.summary['record_note']}", file=sys.stderr)
     plots = result.summary.get("plots")
     if plots and "error" in plots:
         print(f"biped-cosim: plots failed: {plots['error']}", file=sys.stderr)
@@ -449,44 +459,67 @@ COMMANDS = {
 }
 
 
-def _terminate_as_interrupt(signal_number, frame):
-    from biped_cosim.cosim.interrupts import SignalInterrupt
-    raise SignalInterrupt(signal.Signals(signal_number).name)
-
-
-TERMINATING_SIGNALS = tuple(getattr(signal, name) for name in ("SIGTERM", "SIGHUP")
-                            if hasattr(signal, name))
-
-
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    """The command line; returns the exit status (see the module docstring).
+
+    One InterruptGuard (biped_cosim.cosim.interrupts) handles SIGINT, SIGTERM and SIGHUP from
+    the first line on, but a signal the process inherited as ignored (`nohup`, a script's
+    background job): the first signal interrupts the command, whatever exception it became on
+    its way (an import cut short inside a library surfaces as an ImportError), exit 130 with one
+    line, or with the run's interrupted record where a run had claimed its directory; later
+    signals, and any once a run's record is final, are only remembered. As the program (argv
+    None: the console script, `python -m biped_cosim`) the signals are ignored from its return
+    to the process's exit, so that a signal while the interpreter shuts down changes nothing;
+    called with argv (tests, scripts), the previous handlers are back when it returns. (A
+    signal before this function runs, in the interpreter's start and the imports of this
+    module, about 0.15 s, acts as Python's default: a traceback or the signal's death.)
+    """
+    guard = InterruptGuard().install()
+    try:
+        return _main(argv, guard)
+    finally:
+        guard.settle()
+        if argv is None:
+            guard.ignore_until_exit()
+        else:
+            guard.uninstall()
+
+
+def _main(argv: list[str] | None, guard: InterruptGuard) -> int:
+    """Parse, run the command, turn what went wrong into one line and an exit status."""
+    try:
+        args = build_parser().parse_args(argv)
+        args.interrupts = guard  # command_run gives it to run_system
+        return COMMANDS[args.command](args)
+    except KeyboardInterrupt as interrupt:
+        guard.note(interrupt)
+        return _interrupted(guard)
+    except Exception as error:  # noqa: BLE001 - one readable line, no traceback
+        if guard.signalled:  # whatever a signal turned into on its way (an ImportError...)
+            guard.note()
+            return _interrupted(guard)
+        return _report(error)
+
+
+def _interrupted(guard: InterruptGuard) -> int:
+    print(f"biped-cosim: interrupted ({signal_label(guard.signal_name)})", file=sys.stderr)
+    return EXIT_INTERRUPTED
+
+
+def _report(error: Exception) -> int:
+    """Print a failure in one line (the traceback too with BIPED_COSIM_DEBUG); its status."""
     from biped_cosim.cosim.issues import ConfigError
     from biped_cosim.cosim.run import EngineNotAvailableError
-    previous = {}
-    if threading.current_thread() is threading.main_thread():
-        # a `kill` or a closed terminal ends a command like Ctrl-C does (a run installs its own
-        # handlers: biped_cosim.cosim.interrupts; summary.json written, components terminated)
-        previous = {number: signal.signal(number, _terminate_as_interrupt)
-                    for number in TERMINATING_SIGNALS}
-    try:
-        return COMMANDS[args.command](args)
-    except ConfigError as error:
+    if isinstance(error, ConfigError):
         print(error, file=sys.stderr)
         return EXIT_USAGE
-    except (CliError, EngineNotAvailableError) as error:
+    if isinstance(error, (CliError, EngineNotAvailableError)):
         print(f"biped-cosim: error: {error}", file=sys.stderr)
         return getattr(error, "status", EXIT_USAGE)
-    except KeyboardInterrupt:
-        print("biped-cosim: interrupted", file=sys.stderr)
-        return EXIT_INTERRUPTED
-    except Exception as error:  # noqa: BLE001 - one readable line, no traceback
-        if os.environ.get("BIPED_COSIM_DEBUG"):
-            traceback.print_exc()
-        print(f"biped-cosim: error: {type(error).__name__}: {error}", file=sys.stderr)
-        return EXIT_FAILED
-    finally:
-        for number, handler in previous.items():
-            signal.signal(number, handler)
+    if os.environ.get("BIPED_COSIM_DEBUG"):
+        traceback.print_exception(error)
+    print(f"biped-cosim: error: {type(error).__name__}: {error}", file=sys.stderr)
+    return EXIT_FAILED
 
 
 if __name__ == "__main__":

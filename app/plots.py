@@ -63,6 +63,9 @@ class Run:
                 self.meta = {}
         self.units = {c["name"]: c.get("unit", "") for c in self.meta.get("columns", [])}
         self.types = {c["name"]: c.get("type", "Real") for c in self.meta.get("columns", [])}
+        #: each column's port description (run.json): the meaning of an Integer's codes
+        self.descriptions = {c["name"]: c.get("description") or ""
+                             for c in self.meta.get("columns", [])}
 
     def has(self, *names: str) -> bool:
         return all(isinstance(self.columns.get(n), np.ndarray) for n in names)
@@ -93,7 +96,13 @@ def _figure(width: float, height: float) -> Figure:
 
 
 def _save(figure: Figure, path: Path) -> Path:
-    figure.savefig(path, dpi=DPI)
+    """Write the figure to `path`; a write that fails (a full disk) leaves no partial file and
+    raises OSError naming it."""
+    try:
+        figure.savefig(path, dpi=DPI)
+    except OSError as error:
+        Path(path).unlink(missing_ok=True)
+        raise OSError(error.errno, f"cannot write {path}: {error.strerror or error}") from None
     return path
 
 
@@ -119,8 +128,10 @@ def _time_axis(axes, t: np.ndarray) -> None:
 
 
 def _dsp_legend_handle():
+    """The legend entry of the grey bands that `_shade_double_support` draws."""
     from matplotlib.patches import Patch
-    return Patch(facecolor="0.6", alpha=0.3, label="double support")
+    return Patch(facecolor=DSP_SHADE["color"], alpha=DSP_SHADE["alpha"], lw=0,
+                 label="double support")
 
 
 # --------------------------------------------------------------------------------------------
@@ -218,12 +229,56 @@ def figure_stick_diagram(run: Run, p: str, path: Path) -> Path | None:
     axes.set_ylim(ground_low, z1 + 0.25)
     axes.set_xlabel("x (m)")
     axes.set_ylabel("z (m)")
-    stairs = run.parameters(p).get("stairs", "")
     title = "Stick diagram of the walk"
+    stairs = run.parameters(p).get("stairs", "")
     if stairs:
-        title += f"\nstairs (rise:run, m): {stairs}"
-    axes.set_title(title, fontsize=9)
+        title += "\n" + _fit_lines(figure, "stairs (rise:run, m): ", _stairs_items(stairs), 9)
+    figure.suptitle(title, fontsize=9)  # centred on the figure, whose width the lines fit
     return _save(figure, path)
+
+
+def _stairs_items(stairs: str) -> list[str]:
+    """The plant's `stairs` string as items, a run of equal steps written once: "6 x 0.17:0.3"."""
+    groups: list[list] = []
+    for item in (item.strip() for item in str(stairs).split(",")):
+        if not item:
+            continue
+        if groups and groups[-1][0] == item:
+            groups[-1][1] += 1
+        else:
+            groups.append([item, 1])
+    return [item if count == 1 else f"{count} x {item}" for item, count in groups]
+
+
+def _fit_lines(figure: Figure, prefix: str, items: list[str], fontsize: float,
+               margin_px: float = 24.0, max_lines: int = 3) -> str:
+    """`prefix` and the `items` joined by ", " into at most `max_lines` lines that each fit the
+    figure's width (measured with the figure's renderer at `fontsize` points, `margin_px` pixels
+    kept free on each side); the items that do not fit are counted ("... 12 more"), an item
+    wider than the figure alone stays on a line of its own."""
+    from matplotlib.font_manager import FontProperties
+    renderer = figure.canvas.get_renderer()
+    font = FontProperties(size=fontsize)
+    room = figure.bbox.width - 2 * margin_px
+
+    def width(line: str) -> float:
+        return renderer.get_text_width_height_descent(line, font, ismath=False)[0]
+
+    lines = [prefix.rstrip()]
+    for number, item in enumerate(items):
+        joined = f"{lines[-1]}{' ' if number == 0 else ', '}{item}"
+        after = len(items) - number - 1  # items still to place after this one
+        last = len(lines) == max_lines
+        if width(joined + (f", ... {after} more" if last and after else "")) <= room:
+            lines[-1] = joined
+        elif last:
+            lines[-1] += f", ... {after + 1} more"
+            break
+        else:
+            if number:
+                lines[-1] += ","
+            lines.append(item)
+    return "\n".join(lines)
 
 
 def figure_cop(run: Run, p: str, path: Path) -> Path | None:
@@ -264,8 +319,12 @@ def figure_cop(run: Run, p: str, path: Path) -> Path | None:
                                 np.nan) * 100, color=LEG_COLOURS[1], lw=1.3, marker=".", ms=3,
                     label="front foot")
     middle.set_ylabel("CoP - heel (cm)")
-    middle.set_title("measured from the foot's heel (dashed: heel and toe)", fontsize=9)
-    middle.legend(fontsize=8, loc="upper left", ncols=2, frameon=False)
+    middle.set_title("measured from the foot's heel (dashed: heel and toe; grey bands: double "
+                     "support)", fontsize=9)
+    handles, _ = middle.get_legend_handles_labels()
+    if run.has(f"{p}.phase"):
+        handles.append(_dsp_legend_handle())
+    middle.legend(handles=handles, fontsize=8, loc="upper left", ncols=3, frameon=False)
     relative = (cop - heel) * 100
     middle.set_ylim(min(-2.0, float(np.nanmin(relative)) - 1), max(FOOT_LENGTH_M * 100 + 5,
                                                                    float(np.nanmax(relative)) + 1))
@@ -279,6 +338,9 @@ def figure_cop(run: Run, p: str, path: Path) -> Path | None:
         lower.set_ylabel("CoP margin (cm)")
         lower.set_title(f"smallest distance of a loaded foot's CoP to its foot's edge "
                         f"(>= 0 at {inside:.1f} % of the samples)", fontsize=9)
+        if run.has(f"{p}.phase"):
+            lower.legend(handles=[_dsp_legend_handle()], fontsize=8, loc="upper left",
+                         frameon=False)
         lower.set_ylim(min(-1.0, float(margin.min()) * 100 - 0.5),
                        max(FOOT_LENGTH_M * 50.0 + 1.0, float(margin.max()) * 100 + 1))
     _time_axis(axes[0], t)
@@ -431,8 +493,10 @@ def figure_joint_angles(run: Run, p: str, path: Path) -> Path | None:
         axes.set_ylabel(f"theta{i + 1} (deg)")
         axes.text(0.005, 0.92, links[i], transform=axes.transAxes, fontsize=8, va="top")
         _time_axis(axes, t)
-    axes_list[0].set_title("Absolute link angles (dashed: Table 2's limits, this project's "
-                           "convention)", fontsize=10)
+    title = "Absolute link angles (dashed: Table 2's limits, this project's convention"
+    if run.has(f"{p}.phase"):
+        title += "; grey bands: double support"
+    axes_list[0].set_title(title + ")", fontsize=10)
     axes_list[-1].set_xlabel("time (s)")
     return _save(figure, path)
 
@@ -500,7 +564,12 @@ def animate_walk(run: Run, p: str, path: Path, max_frames: int = 150, fps: float
                                        "raw", "RGBA", 0, 1).convert("RGB"))
     palette = images[0].quantize(colors=64)
     frames = [image.quantize(palette=palette) for image in images]
-    frames[0].save(path, save_all=True, append_images=frames[1:], duration=int(1000 / fps), loop=0)
+    try:
+        frames[0].save(path, save_all=True, append_images=frames[1:], duration=int(1000 / fps),
+                       loop=0)
+    except OSError as error:  # as _save: no partial file, the file named
+        Path(path).unlink(missing_ok=True)
+        raise OSError(error.errno, f"cannot write {path}: {error.strerror or error}") from None
     return path
 
 
@@ -540,13 +609,21 @@ def figure_timeseries(run: Run, instance: str, directory: Path, per_figure: int 
             if kind == "Boolean":
                 axes.set_ylim(-0.15, 1.15)
                 axes.set_yticks([0, 1], ["false", "true"])
+            elif kind == "Integer":  # codes and counts: whole-number ticks
+                from matplotlib.ticker import MaxNLocator
+                axes.yaxis.set_major_locator(MaxNLocator(integer=True))
             unit = run.units.get(columns[0], "")
             axes.set_ylabel(f"{label} ({unit})" if unit and unit != "1" else label)
+            description = run.descriptions.get(columns[0], "")
+            if len(columns) > 1:  # a vector's: "joint torque (1 of 5)" -> "joint torque"
+                description = re.sub(r" \(1 of \d+\)\Z", "", description)
+            if description:  # e.g. what solver_status's codes mean
+                axes.set_title(f"{label}: {description}", fontsize=7, loc="left")
             if len(columns) > 1:
                 axes.legend(fontsize=7, frameon=False, loc="upper left", bbox_to_anchor=(1.0, 1.0))
             axes.grid(alpha=0.3)
             _time_axis(axes, t)
-        axes_list[0].set_title(f"Recorded ports of {instance}", fontsize=10)
+        figure.suptitle(f"Recorded ports of {instance}", fontsize=10)
         axes_list[-1].set_xlabel("time (s)")
         suffix = f"_{number + 1}" if len(groups) > per_figure else ""
         files.append(_save(figure, directory / f"timeseries_{instance}{suffix}.png"))

@@ -5,11 +5,16 @@ plant's parameters, for the terrain; the plant is the run's instance of the Plan
 whatever its name), draws the five links, both feet and the stairs with Drake's
 Meshcat and records one frame per macro step; the page is Meshcat's static HTML (open it in a
 browser: play, pause, scrub, rotate). The sagittal plane is Meshcat's x-z plane (y = 0).
+
+Drake's Meshcat cannot record without its websocket server, so one runs while the replay is
+written; nothing ever connects to it (the page carries the whole recording). It listens on the
+loopback interface only, on a free port, and is not announced (`static_meshcat`).
 """
 
 from __future__ import annotations
 
 import json
+import logging
 import math
 from pathlib import Path
 
@@ -56,6 +61,22 @@ def _read(run_dir: Path, notes: list | None = None):
     return rows, description["instances"][name]["parameters"], name
 
 
+def static_meshcat():
+    """A Drake Meshcat to record a static page with: its server (which Drake always starts) on
+    localhost only, without the stats plot, and without Drake's "Meshcat listening for
+    connections at ..." line (Drake logs it through Python's "drake" logger, held at WARNING
+    while the server starts): no one is meant to connect to it."""
+    from pydrake.geometry import Meshcat, MeshcatParams
+
+    logger = logging.getLogger("drake")
+    level = logger.level
+    logger.setLevel(logging.WARNING)
+    try:
+        return Meshcat(MeshcatParams(host="localhost", show_stats_plot=False))
+    finally:
+        logger.setLevel(level)
+
+
 def _segment_pose(a, b):
     """The pose of a cylinder (axis z) from point a to point b of the x-z plane."""
     from pydrake.math import RigidTransform, RotationMatrix
@@ -81,14 +102,14 @@ def write_replay(run_dir: str | Path, html: str | Path | None = None, meshcat=No
 
 def write_replay_rows(rows, terrain, robot, html: str | Path, meshcat=None) -> Path:
     """rows: [(time s, [theta1..theta5, stance_ankle_x, stance_ankle_z])]; writes `html`."""
-    from pydrake.geometry import Box, Cylinder, Meshcat, Rgba
+    from pydrake.geometry import Box, Cylinder, Rgba
     from pydrake.math import RigidTransform
 
     from biped_cosim.core.biped_model import BipedModel
 
     model = BipedModel(robot)
     foot = robot.foot_length_m
-    meshcat = meshcat or Meshcat()
+    meshcat = meshcat or static_meshcat()
     meshcat.Delete()
     meshcat.SetProperty("/Background", "visible", False)
     colours = {"stance": Rgba(0.15, 0.35, 0.8, 1.0), "swing": Rgba(0.85, 0.35, 0.15, 1.0),

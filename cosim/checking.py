@@ -397,10 +397,8 @@ class _Checker:
         required inputs; recommended inputs left unconnected are warnings."""
         step = to_ticks(self.config.macro_step) if _is_time(self.config.macro_step) else None
         for name, plan in plans.items():
-            cls = getattr(sources.get(name), "cls", None)
-            if cls is None:
-                continue
-            parameter = getattr(cls, "macro_step_parameter", None)
+            # a Python class's or an FMU's (its biped_fmu.json): cosim.sources
+            parameter = getattr(sources.get(name), "macro_step_parameter", None)
             if parameter and step is not None and parameter in plan.all_parameters:
                 wanted = plan.all_parameters[parameter]
                 if _is_time(wanted) and to_ticks(wanted) != step:
@@ -409,6 +407,9 @@ class _Checker:
                                f"set macro_step = {wanted!r} or --set {name}.{parameter}="
                                f"{format_seconds(step)}", instance=name, port=parameter,
                                where="macro_step")
+            cls = getattr(sources.get(name), "cls", None)
+            if cls is None:
+                continue
             constants = plan.input_values
             for base in getattr(cls, "required_inputs", ()):
                 for port in vector_names(plan.ports, base):

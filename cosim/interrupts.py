@@ -7,7 +7,14 @@ orderly end: status "interrupted", every completed row kept, summary.json writte
   `SignalInterrupt` at once, so a long computation (a 35 s first compile) stops promptly;
 - inside `with guard.holding():` (a row being written, the summary being written) a signal is
   only remembered and raised when the block ends, so a row is never torn or lost;
-- later signals are only remembered: the clean-up they would interrupt is what saves the run.
+- later signals are only remembered: the clean-up they would interrupt is what saves the run;
+- after `settle()` (the run's final record is written) every signal is only remembered: a signal
+  in the last moments of a process cannot change how it ended, nor kill it by the signal;
+- a signal the process inherited as ignored (`nohup` ignores SIGHUP, a shell script's `&` job
+  ignores SIGINT) stays ignored: the guard never installs a handler for it.
+
+The command line installs one guard for its whole `main` (biped_cosim.app.cli) and gives it to
+`run_system`, so that a signal at any moment of the command is seen by the run (`interrupts=`).
 
 A component's library may swallow the raised interrupt (CasADi turns it into a failed solve, a
 `SystemError` or a `RuntimeError`). The run loop therefore asks the guard, not the exception:
@@ -52,11 +59,28 @@ class InterruptGuard:
         return self.signal_name is not None
 
     def install(self) -> "InterruptGuard":
+        """Handle SIGINT, SIGTERM and SIGHUP (main thread only), but those that are ignored
+        (SIG_IGN, as a process inherits it from `nohup` or a script's background job)."""
         if threading.current_thread() is threading.main_thread():
             for number in SIGNALS:
-                self._previous[number] = signal.getsignal(number)
+                previous = signal.getsignal(number)
+                if previous == signal.SIG_IGN:
+                    continue
+                self._previous[number] = previous
                 signal.signal(number, self._on_signal)
         return self
+
+    def settle(self) -> None:
+        """From now on a signal is only remembered, never raised (a run's record is final)."""
+        self._hold += 1
+
+    def ignore_until_exit(self) -> None:
+        """For a process about to exit: its signals ignored (SIG_IGN) from now on. Python's
+        finalisation puts back the default action of every signal with a Python handler, which
+        would let a signal in the last moments kill the process by it; an ignore it keeps."""
+        for number in self._previous:
+            signal.signal(number, signal.SIG_IGN)
+        self._previous = {}
 
     def uninstall(self) -> None:
         for number, handler in self._previous.items():

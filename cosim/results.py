@@ -5,12 +5,17 @@ start time included, each row flushed as soon as it is written, so a run that st
 keeps every step it computed. Reals are written with full precision (``repr``), Integers as
 integers, Booleans as 1/0, Strings as text (quoted by the csv module when needed).
 
-summary.json is written once at the end, whatever the end was (see `build_summary`).
+summary.json is written at the end, whatever the end was (see `build_summary`), and again when
+the plots are drawn. What those final writes need is reserved on the disk before the run starts
+(`RecordReserve`: a full disk mid-run cannot leave the run without its end): a final write that
+finds the disk full releases the reserve and tries again (`write_record`); a summary too large
+even then is written without its lists and the components' own sections (`compact_summary`).
 """
 
 from __future__ import annotations
 
 import csv
+import errno
 import importlib
 import io
 import json
@@ -30,7 +35,8 @@ RUN_FILE = "run.json"
 MASTER_KEYS = ("status", "stop_reason", "sim_time_s", "wall_time_s", "steps_taken", "start_time_s",
                "stop_time_s", "macro_step_s", "algorithm", "engine", "config_file", "error",
                "components", "warnings", "summary_conflicts", "summary_errors", "terminate_errors",
-               "interrupted_in", "requested_stop_time_s", "stop_time_note", "plots", "libcosim")
+               "interrupted_in", "requested_stop_time_s", "stop_time_note", "plots", "libcosim",
+               "record_note")
 
 
 class ResultsWriteError(OSError):
@@ -223,12 +229,17 @@ def json_safe(value: Any) -> Any:
     return repr(value)
 
 
+def json_text(data: Mapping[str, Any]) -> str:
+    """The text write_json writes for `data` (json_safe, indented, a final line end)."""
+    return json.dumps(json_safe(data), indent=2, allow_nan=False) + "\n"
+
+
 def write_json(path: Path, data: Mapping[str, Any]) -> None:
     """Write JSON atomically (a temporary file renamed over the target); on failure the temporary
     file is removed and ResultsWriteError names the file."""
     path = Path(path)
     temporary = path.with_name(path.name + ".tmp")
-    text = json.dumps(json_safe(data), indent=2, allow_nan=False) + "\n"
+    text = json_text(data)
     try:
         temporary.write_text(text, encoding="utf-8")
         os.replace(temporary, path)
@@ -237,16 +248,107 @@ def write_json(path: Path, data: Mapping[str, Any]) -> None:
         raise ResultsWriteError(error.errno, f"cannot write {path}: {error.strerror}") from None
 
 
+#: errno values of a full disk (or quota): what the record's reserve is released for
+DISK_FULL = (errno.ENOSPC, errno.EDQUOT)
+#: bytes reserved for each summary.json the end of a run may write (one written after the
+#: loop, one after the plots; a summary of a 30 s walk is about 15 kB)
+SUMMARY_RESERVE_BYTES = 1 << 20
+RESERVE_FILE = ".record_reserve"
+
+
+class RecordReserve:
+    """Disk space held for a run's final record: DIR/.record_reserve, allocated before the run
+    (`make`) and deleted when a final write finds the disk full (`release`) or when the run ends.
+
+    Its size is what the end of a run writes while the former versions still exist (writes are
+    atomic renames): two summaries (2 x SUMMARY_RESERVE_BYTES) and run.json once more.
+    """
+
+    def __init__(self, directory: Path, run_json_bytes: int):
+        self.path = Path(directory) / RESERVE_FILE
+        self.size = 2 * SUMMARY_RESERVE_BYTES + int(run_json_bytes)
+        self.held = False
+        #: the reserve had to be released: the disk filled up during the run
+        self.used = False
+
+    def make(self) -> "RecordReserve":
+        """Allocate the reserve; ResultsWriteError naming it and the size when the disk has no
+        room. A file size limit (EFBIG: RLIMIT_FSIZE, not a full disk) leaves the run without a
+        reserve, which the record's small files then do not need."""
+        try:
+            fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+        except OSError as error:
+            raise ResultsWriteError(error.errno, f"cannot write {self.path}: "
+                                    f"{error.strerror}") from None
+        try:
+            os.posix_fallocate(fd, 0, self.size)
+        except OSError as error:
+            os.close(fd)
+            self.path.unlink(missing_ok=True)
+            if error.errno == errno.EFBIG:
+                return self
+            raise ResultsWriteError(error.errno, f"cannot reserve {self.size} bytes for the "
+                                    f"run's record ({self.path}): {error.strerror}") from None
+        os.close(fd)
+        self.held = True
+        return self
+
+    def release(self) -> bool:
+        """Delete the reserve (its space free again); True if there was one to release."""
+        self.path.unlink(missing_ok=True)
+        released, self.held = self.held, False
+        return released
+
+
+def write_record(path: Path, data: Mapping[str, Any], reserve: RecordReserve | None) -> None:
+    """write_json for a file of the run's final record: on a full disk, release the reserve
+    (marking it used) and write again; ResultsWriteError naming the file if that fails too."""
+    try:
+        write_json(path, data)
+    except ResultsWriteError as error:
+        if error.errno not in DISK_FULL or reserve is None or not reserve.release():
+            raise
+        reserve.used = True
+        write_json(path, data)
+
+
+def compact_summary(summary: Mapping[str, Any], why: str) -> dict:
+    """The summary without what can be long (the components' sections, lists, tables): the
+    master's keys and every top-level scalar, with `record_note` saying why."""
+    small = {key: value for key, value in summary.items()
+             if key in MASTER_KEYS or not isinstance(value, (Mapping, list, tuple))}
+    small.pop("components", None)
+    small["record_note"] = why
+    return small
+
+
+def write_summary_record(out_dir: Path, summary: dict,
+                         reserve: RecordReserve | None) -> dict:
+    """Write summary.json (write_record); when even the reserve cannot hold it, its compact
+    form. Returns what was written; ResultsWriteError if nothing could be."""
+    path = Path(out_dir) / SUMMARY_FILE
+    try:
+        write_record(path, summary, reserve)
+        return summary
+    except ResultsWriteError as error:
+        if error.errno not in DISK_FULL:
+            raise
+        small = compact_summary(summary, f"the whole summary did not fit on the disk ({error}); "
+                                         "this is its outcome only")
+        write_record(path, small, reserve)
+        return small
+
+
 def write_summary(out_dir: Path, keys: Mapping[str, Any], summaries, order, summary_errors,
-                  terminate_errors) -> dict:
-    """Build summary.json from the run's keys and the components' summaries, write it, return it."""
+                  terminate_errors, reserve: RecordReserve | None = None) -> dict:
+    """Build summary.json from the run's keys and the components' summaries, write it
+    (write_summary_record), return what was written."""
     summary = build_summary(keys, summaries, order)
     if summary_errors:
         summary["summary_errors"] = summary_errors
     if terminate_errors:
         summary["terminate_errors"] = terminate_errors
-    write_json(Path(out_dir) / SUMMARY_FILE, summary)
-    return summary
+    return write_summary_record(out_dir, summary, reserve)
 
 
 def run_keys(system, *, status: str, stop_reason, tick: int, steps_taken: int, wall_time_s: float,

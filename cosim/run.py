@@ -2,12 +2,14 @@
 
 A run validates the config (ConfigError lists every problem; nothing is instantiated then),
 claims its output directory (a lock: a second run into it is refused, `biped_cosim.cosim.rundir`),
-writes DIR/run.json (the resolved system, `"status": "running"`), streams DIR/results.csv, and
-always writes DIR/summary.json at the end: after completing, after a stop condition, after an
-exception inside a component (status "error", with the instance) and after SIGINT, SIGTERM or
-SIGHUP (status "interrupted"; `RunInterrupted`, a KeyboardInterrupt carrying the result, is raised
-again so a script still stops); run.json then gets the final status. Components are terminated
-in every case.
+reserves the disk space of its final record (`results.RecordReserve`: a disk that fills up during
+the run cannot take it), writes DIR/run.json (the resolved system, `"status": "running"`), streams
+DIR/results.csv, and always writes DIR/summary.json at the end: after completing, after a stop
+condition, after an exception inside a component or a failed write of results.csv (status
+"error", with the instance or the file) and after SIGINT, SIGTERM or SIGHUP (status
+"interrupted"; `RunInterrupted`, a KeyboardInterrupt carrying the result, is raised again so a
+script still stops); run.json then gets the final status. Components are terminated in every
+case.
 
 One run loop (`_loop`) drives either engine: `NativeEngine` (the project's Master) or
 `biped_cosim.cosim.libcosim_engine.LibcosimEngine`; both offer start(), step(), `view` (tick,
@@ -34,8 +36,10 @@ from biped_cosim.cosim.clock import format_seconds, to_seconds
 from biped_cosim.cosim.config import Override, SystemConfig
 from biped_cosim.cosim.master import ComponentFailure, Master
 from biped_cosim.cosim.progress import ProgressBar
-from biped_cosim.cosim.results import (RESULTS_FILE, RUN_FILE, SUMMARY_FILE, CsvRecorder, run_keys,
-                                      write_json, write_summary)
+from biped_cosim.cosim.results import (RESULTS_FILE, RUN_FILE, SUMMARY_FILE, CsvRecorder,
+                                      RecordReserve, ResultsWriteError, json_text, run_keys,
+                                      write_json, write_record, write_summary,
+                                      write_summary_record)
 from biped_cosim.cosim.rundir import RunDirectoryError, claim
 
 ENGINES = ("native", "libcosim")
@@ -97,7 +101,8 @@ def run_system(config: "str | Path | Mapping[str, Any] | SystemConfig | System",
                engine: str = "native",
                progress: bool | None = False,
                plots: "Callable[[Path], list[Path]] | None" = None,
-               observers: Iterable = ()) -> RunResult:
+               observers: Iterable = (),
+               interrupts: InterruptGuard | None = None) -> RunResult:
     """Validate and run a co-simulation system; return what happened.
 
     config: a TOML path, a dict of the same structure, a parsed SystemConfig or a validated System.
@@ -111,9 +116,15 @@ def run_system(config: "str | Path | Mapping[str, Any] | SystemConfig | System",
         plotting failure is reported, never raised; an interrupt while plotting is "interrupted".
     observers: objects with `observe(master)`, called at every communication point after the row
         is written (e.g. to collect values in memory).
+    interrupts: an InterruptGuard the caller has installed (the command line's, for its whole
+        process) to use instead of one of the run's own; it is settled when the run's final
+        record is written (later signals are only remembered) and left installed.
+    From the moment the output directory is claimed a signal ends the run as "interrupted", with
+    its record (run.json, summary.json, every row written); a signal before that raises
+    SignalInterrupt (a KeyboardInterrupt) with nothing written.
     Raises ConfigError (invalid config: nothing ran), RunDirectoryError (the output directory is
-    unusable or another run holds it: nothing ran), TypeError (`plots` neither callable nor None:
-    nothing ran), RunInterrupted (a signal; results written).
+    unusable, has no room for the run's record, or another run holds it: nothing ran), TypeError
+    (`plots` neither callable nor None: nothing ran), RunInterrupted (a signal; results written).
     """
     if engine not in ENGINES:
         raise EngineNotAvailableError(f'unknown engine "{engine}"; choose native or libcosim')
@@ -126,13 +137,18 @@ def run_system(config: "str | Path | Mapping[str, Any] | SystemConfig | System",
     else:
         system = load_system(config, overrides, stop_time)
     system = with_delay_compensation(system, engine)
-    directory = claim(out_dir)
-    guard = InterruptGuard().install()
+    guard = interrupts if interrupts is not None else InterruptGuard().install()
     try:
-        result = _run(system, directory.path, engine, progress, plots, list(observers), guard)
+        with guard.holding(deliver=False):  # a signal from the claim on: an interrupted record
+            directory = claim(out_dir)
+        try:
+            result = _run(system, directory.path, engine, progress, plots, list(observers),
+                          guard)
+        finally:
+            directory.release()
     finally:
-        guard.uninstall()
-        directory.release()
+        if interrupts is None:
+            guard.uninstall()
     if result.status == "interrupted":
         raise RunInterrupted(result)
     return result
@@ -225,34 +241,94 @@ class _Outcome:
 
 def _run(system: System, out: Path, engine_name: str, progress, plots, observers: list,
          guard: InterruptGuard) -> RunResult:
-    """Write run.json ("running"), run the loop, write summary.json, plots, the final run.json."""
-    wall_start = time.perf_counter()
-    bar = ProgressBar(to_seconds(system.start_ticks), to_seconds(system.stop_ticks),
-                      system.n_steps, enabled=None if progress is None else bool(progress))
-    started = datetime.now(timezone.utc)
-    description = {**system.describe(), "engine": engine_name,
-                   "started_at": started.isoformat(timespec="seconds"),
-                   "python": platform.python_version(), "pid": os.getpid(), "status": "running"}
+    """Write run.json ("running"), run the loop, write summary.json, plots, the final run.json;
+    settle the guard once that final record is written."""
     with guard.holding(deliver=False):  # a signal now is raised inside the loop's try
-        (out / SUMMARY_FILE).unlink(missing_ok=True)  # a former run's: never read as this one's
-        write_json(out / RUN_FILE, description)
-        engine = make_engine(system, out, engine_name)
-        recorder = CsvRecorder(out / RESULTS_FILE, system.columns)
+        wall_start = time.perf_counter()
+        bar = ProgressBar(to_seconds(system.start_ticks), to_seconds(system.stop_ticks),
+                          system.n_steps, enabled=None if progress is None else bool(progress))
+        started = datetime.now(timezone.utc)
+        description = {**system.describe(), "engine": engine_name,
+                       "started_at": started.isoformat(timespec="seconds"),
+                       "python": platform.python_version(), "pid": os.getpid(),
+                       "status": "running"}
+        reserve = _start_record(out, description)
     try:
-        with activity_listener(bar.activity):
-            outcome = _loop(system, engine, recorder, bar, observers, guard)
-    except BaseException:  # SystemExit and the like: still free the components
-        engine.close()
-        recorder.close()
-        raise
-    summary = _finish(system, engine, recorder, bar, outcome, out, wall_start, guard)
-    if plots is not None and outcome.status != "interrupted":
-        summary = _plots(out, plots, summary, bar, outcome, guard)
-    with guard.holding(deliver=False):
-        write_json(out / RUN_FILE, {**description, "status": summary["status"]})
+        with guard.holding(deliver=False):
+            try:
+                engine = make_engine(system, out, engine_name)
+            except Exception as failure:  # noqa: BLE001 - it fails the run, which is recorded
+                engine = _UnstartedEngine(engine_name, system, failure)
+            recorder = CsvRecorder(out / RESULTS_FILE, system.columns)
+        try:
+            with activity_listener(bar.activity):
+                outcome = _loop(system, engine, recorder, bar, observers, guard)
+        except BaseException:  # SystemExit and the like: still free the components
+            engine.close()
+            recorder.close()
+            raise
+        summary = _finish(system, engine, recorder, bar, outcome, out, wall_start, guard,
+                          reserve)
+        if plots is not None and outcome.status != "interrupted":
+            summary = _plots(out, plots, summary, bar, outcome, guard, reserve)
+        guard.settle()  # the record is final from here on: a signal now changes nothing
+        write_record(out / RUN_FILE, {**description, "status": summary["status"]}, reserve)
+    finally:
+        reserve.release()
     return RunResult(status=summary["status"], stop_reason=summary["stop_reason"], out_dir=out,
                      sim_time_s=summary["sim_time_s"], wall_time_s=summary["wall_time_s"],
                      steps_taken=summary["steps_taken"], summary=summary, error=outcome.error)
+
+
+def _start_record(out: Path, description: dict) -> RecordReserve:
+    """Reserve the space of the run's final record, then write run.json ("running") and remove
+    a former run's summary.json. A disk without that room: RunDirectoryError naming the file,
+    before anything of a former run in DIR is touched."""
+    reserve = RecordReserve(out, len(json_text(description).encode("utf-8")) + 64)
+    try:
+        reserve.make()
+        write_json(out / RUN_FILE, description)
+    except ResultsWriteError as error:
+        reserve.release()
+        raise RunDirectoryError(f"--out {out}: {error.strerror}") from None
+    (out / SUMMARY_FILE).unlink(missing_ok=True)  # a former run's: never read as this one's
+    return reserve
+
+
+class _UnstartedEngine:
+    """An engine that could not be made (make_engine raised): its start raises that error, so
+    that the run ends "error" with its record like any other failure."""
+
+    view = None
+
+    def __init__(self, name: str, system: System, failure: Exception):
+        self.name, self.algorithm, self.failure_raised = name, system.algorithm, failure
+        self.warnings: list[str] = []
+
+    def start(self) -> None:
+        raise self.failure_raised
+
+    def step(self) -> None:  # never called: start raised
+        raise self.failure_raised
+
+    def summaries(self):
+        return {}, {}
+
+    def close(self) -> dict[str, str]:
+        return {}
+
+    def location(self) -> str | None:
+        return None
+
+    def extra_keys(self) -> dict:
+        return {}
+
+    def failure(self, failure: Exception) -> dict:
+        return {"type": type(failure).__name__,
+                "message": f"the {self.name} engine could not be made: "
+                           f"{type(failure).__name__}: {failure}",
+                "instance": None, "phase": "instantiate", "time_s": None,
+                "traceback": "".join(traceback.format_exception(failure))}
 
 
 def _stop_reason(system: System, view) -> str | None:
@@ -303,8 +379,9 @@ def _loop(system: System, engine, recorder: CsvRecorder, bar: ProgressBar, obser
 
 
 def _finish(system: System, engine, recorder: CsvRecorder, bar: ProgressBar, outcome: _Outcome,
-            out: Path, wall_start: float, guard: InterruptGuard) -> dict:
-    """Summaries, terminate, close, summary.json: with signals held (they cannot lose it)."""
+            out: Path, wall_start: float, guard: InterruptGuard, reserve: RecordReserve) -> dict:
+    """Summaries, terminate, close, summary.json: with signals held (they cannot lose it), in
+    the reserved space if the disk is full."""
     with guard.holding(deliver=False):
         try:
             summaries, summary_errors = engine.summaries()
@@ -326,17 +403,24 @@ def _finish(system: System, engine, recorder: CsvRecorder, bar: ProgressBar, out
         if engine.warnings:
             keys["warnings"] = list(engine.warnings)
         keys.update(engine.extra_keys())
-        return write_summary(out, keys, summaries, system.order, summary_errors, terminate_errors)
+        return write_summary(out, keys, summaries, system.order, summary_errors, terminate_errors,
+                             reserve)
 
 
 def _plots(out: Path, plots, summary: dict, bar: ProgressBar, outcome: _Outcome,
-           guard: InterruptGuard) -> dict:
+           guard: InterruptGuard, reserve: RecordReserve) -> dict:
     """Draw DIR's figures and add them to summary.json; a signal while drawing makes the run
-    "interrupted" (its results complete, the plots listed as far as they got)."""
+    "interrupted" (its results complete, the plots listed as far as they got). Not drawn when
+    the disk filled up during the run (the record's reserve was needed): they would take the
+    room the final record still needs."""
     drawn: list[Path] = []
     try:
         guard.raise_if_signalled()
-        summary["plots"] = _draw_plots(out, plots, drawn, bar.reopened())
+        if reserve.used:
+            summary["plots"] = {"error": "not drawn: the disk filled up during the run (the space "
+                                         "reserved for the run's record was needed)"}
+        else:
+            summary["plots"] = _draw_plots(out, plots, drawn, bar.reopened())
     except KeyboardInterrupt as interrupt:
         guard.note(interrupt)
         summary["plots"] = {"files": [str(Path(f).relative_to(out)) for f in drawn],
@@ -349,8 +433,7 @@ def _plots(out: Path, plots, summary: dict, bar: ProgressBar, outcome: _Outcome,
         if guard.signalled and summary["status"] != "interrupted":
             outcome.interrupted(guard)
             summary.update(status="interrupted", stop_reason=outcome.stop_reason)
-        write_json(out / SUMMARY_FILE, summary)
-    return summary
+        return write_summary_record(out, summary, reserve)
 
 
 def _draw_plots(out: Path, plots: "Callable[..., list[Path]]", drawn: list,

@@ -14,6 +14,7 @@ whose lock is free was left by a run that was killed (SIGKILL, power loss).
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import fcntl
 import json
@@ -83,10 +84,16 @@ def claim(out) -> RunDirectory:
             raise RunDirectoryError(f"--out {path}: another run (process {owner}) is writing "
                                     "there; wait for it or choose another directory") from None
         raise RunDirectoryError(f"--out {path}: cannot lock it: {error.strerror}") from None
-    lock_file.seek(0)
-    lock_file.truncate()
-    lock_file.write(f"{os.getpid()}\n")
-    lock_file.flush()
+    try:
+        lock_file.seek(0)
+        lock_file.truncate()
+        lock_file.write(f"{os.getpid()}\n")
+        lock_file.flush()
+    except OSError as error:  # a disk with no byte free
+        with contextlib.suppress(OSError):  # its buffered pid cannot be flushed either
+            lock_file.close()
+        raise RunDirectoryError(f"--out {path}: cannot write {path / LOCK_FILE}: "
+                                f"{error.strerror or error}") from None
     return RunDirectory(path, lock_file)
 
 

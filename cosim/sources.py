@@ -5,8 +5,9 @@ Python components and read from modelDescription.xml for FMUs), so that a whole 
 validated before any component exists. `instantiate(name)` makes the component; an FMU instance
 is an `biped_cosim.fmus.fmpy_component.FmuComponent` (the FMU run through FMPy, behind the same
 interface). Both say what the instance is, `component_spec` ("module:Class": the class, or the
-component an FMU built by biped-cosim runs), and `input_delay_parameter` (what a Jacobi master
-sets, interface.component), so that a tool finds the plant in a run from an .ssp as in a run
+component an FMU built by biped-cosim runs), `input_delay_parameter` (what a Jacobi master
+sets) and `macro_step_parameter` (the parameter the macro step must equal; interface.component),
+so that a tool finds the plant in a run from an .ssp as in a run
 from its TOML config.
 """
 
@@ -52,6 +53,11 @@ class PythonSource:
     def input_delay_parameter(self) -> str | None:
         """The parameter a Jacobi master sets to 1 (the class's `input_delay_parameter`)."""
         return getattr(self.cls, "input_delay_parameter", None)
+
+    @property
+    def macro_step_parameter(self) -> str | None:
+        """The parameter (s) the macro step must equal (the class's `macro_step_parameter`)."""
+        return getattr(self.cls, "macro_step_parameter", None)
 
     def ports(self) -> tuple[Port, ...]:
         return tuple(self.cls.ports())
@@ -104,6 +110,13 @@ class FmuSource:
         """The parameter a Jacobi master sets to 1, as the FMU declares it (its metadata's
         `input_delay_parameter`), else None."""
         name = self.metadata.get("input_delay_parameter")
+        return name if isinstance(name, str) and name else None
+
+    @property
+    def macro_step_parameter(self) -> str | None:
+        """The parameter (s) the macro step must equal, as the FMU declares it (its metadata's
+        `macro_step_parameter`), else None."""
+        name = self.metadata.get("macro_step_parameter")
         return name if isinstance(name, str) and name else None
 
     def ports(self) -> tuple[Port, ...]:

@@ -55,7 +55,7 @@ def project_components() -> dict[str, str]:
 
 
 #: Bumped whenever the generated code, the binary or the slave's variable layout changes.
-WRAPPER_VERSION = "5"
+WRAPPER_VERSION = "6"
 NATIVE_SOURCE = Path(__file__).resolve().parent / "native" / "fmi2_python.c"
 #: the fmus/ modules an FMU runs (the others are the host's: builder, FMPy adapter, SSP)
 FMU_MODULES = ("__init__.py", "slave.py", "fmi2.py", "state_data.py")
@@ -343,9 +343,10 @@ def build_fmu(spec: str, out_dir: str | Path, *, filename: str | None = None,
                  "guid": "{" + str(uuid.UUID(digest[:32])) + "}",
                  "platforms": [PLATFORM], "subpackages": subpackages,
                  "step_size": step, "stop_time": stop,
-                 # what the component requires of a Jacobi master (interface.component), read
-                 # by the SSP export and by a master running the FMU (cosim.sources.FmuSource)
-                 "input_delay_parameter": getattr(cls, "input_delay_parameter", None)}
+                 # what the component requires of the master (interface.component), read by
+                 # the SSP export and by a master running the FMU (cosim.sources.FmuSource)
+                 "input_delay_parameter": getattr(cls, "input_delay_parameter", None),
+                 "macro_step_parameter": getattr(cls, "macro_step_parameter", None)}
     with tempfile.TemporaryDirectory(prefix="biped_fmu_") as work:
         work_dir = Path(work)
         resources = work_dir / "resources"

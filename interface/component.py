@@ -223,13 +223,22 @@ class Component:
     #: inputs, or None: a master whose stepping delays every link by one step (Jacobi) sets it to
     #: 1 unless the config sets it
     input_delay_parameter: ClassVar[str | None] = None
-    #: the Real parameter (s) the master's macro step must equal, or None (any macro step)
+    #: the Real parameter (s) the master's macro step must equal, or None (any macro step); a
+    #: class that does not set it takes its Parameters class's `macro_step_parameter`, if any
+    #: (the parameters dataclass then says which of its fields is the sampling time)
     macro_step_parameter: ClassVar[str | None] = None
     #: inputs (or vector names: "theta" for theta[1]..theta[n]) that a connection must drive;
     #: their start values are placeholders the component cannot work from
     required_inputs: ClassVar[tuple[str, ...]] = ()
     #: inputs that should be connected, with the reason: left unconnected, a warning says it
     recommended_inputs: ClassVar[Mapping[str, str]] = {}
+
+    def __init_subclass__(cls, **kwargs):
+        super().__init_subclass__(**kwargs)
+        if "macro_step_parameter" not in cls.__dict__:
+            declared = getattr(cls.Parameters, "macro_step_parameter", None)
+            if declared is not None:
+                cls.macro_step_parameter = declared
 
     def __init__(self, name: str = "component"):
         self.name = name

@@ -32,12 +32,14 @@ def child(tmp_path: Path, text: str) -> Path:
 
 # -- item 8: what components require of the master ------------------------------------------
 def test_a_macro_step_the_identifier_cannot_take_is_refused_before_the_run(tmp_path):
-    (issue,) = errors_of(child(tmp_path, "macro_step = 0.025\nstop_time = 0.3\n"))
+    issue, controller = errors_of(child(tmp_path, "macro_step = 0.025\nstop_time = 0.3\n"))
     assert issue.where == "macro_step" and issue.instance == "identifier"
     assert "steps only by its step_s = 0.03 s" in issue.message
     assert "--set identifier.step_s=0.025" in issue.message
+    # the controller's sampling time is its macro step too (tests/test_controller_parameter_checks)
+    assert controller.where == "macro_step" and controller.port == "dt"
     load_system(child(tmp_path, "macro_step = 0.025\nstop_time = 0.3\n"),
-                ["identifier.step_s=0.025"])
+                ["identifier.step_s=0.025", "controller.dt=0.025"])
 
 
 def test_no_connections_is_refused_naming_the_inputs_the_controller_needs(tmp_path):

@@ -4,9 +4,14 @@ The cache key is a hash of the generated C source (and of the compiler flags), s
 compiles anew and an unchanged one loads at once, also in a new process (CI pays the compile time
 once per cache). Each entry `NAME_KEY.so` has a record `NAME_KEY.so.sha256` (its size and SHA-256)
 and is verified against it before it is loaded: a truncated or altered library (which would kill
-the process with SIGBUS when loaded) is rebuilt, with a warning. An entry is filled under a lock
-(`NAME_KEY.so.lock`, flock) and written by atomic renames, so concurrent processes neither corrupt
-it nor compile it twice. A compile is announced on the run's progress line (`report_activity`).
+the process with SIGBUS when loaded) is rebuilt, with a warning; so is a whole entry that does not
+load on this machine (a cache shared with a machine of another CPU type or C library: the key
+does not name the machine), once, with one warning, and the function stays interpreted if the
+rebuilt entry does not load either. An entry is filled under a lock (`NAME_KEY.so.lock`, flock)
+and written by atomic renames, so concurrent processes neither corrupt it nor compile it twice
+(a rebuild after a load failure waits for, and uses, one that another process made). A compile
+is announced on the run's progress line (`report_activity`); an interrupt ends it, the compiler's
+children included (`run_compiler`).
 The cache directory is ``$BIPED_NMPC_CACHE`` or ``$XDG_CACHE_HOME/biped-cosim/nmpc`` (default
 ``~/.cache/biped-cosim/nmpc``).
 """
@@ -18,6 +23,7 @@ import fcntl
 import hashlib
 import os
 import shutil
+import signal
 import subprocess
 import tempfile
 import time
@@ -63,11 +69,55 @@ def compiled(function: ca.Function) -> ca.Function:
             with _entry_lock(library):
                 if not verified(library) and not _build(name, source, library):
                     return function
+            seen = _identity(library)
+            loaded = _load(name, library)
+            if loaded is None:  # whole, but not loadable here: rebuilt once for this machine
+                with _entry_lock(library):
+                    # unless a process that failed as this one did rebuilt it meanwhile
+                    replaced = _identity(library) != seen and verified(library)
+                    if not replaced and not _build(name, source, library):
+                        return function
+                loaded = _load(name, library, rebuilt=True)
         except OSError as error:
             warnings.warn(f"jit: the cache {directory} cannot be used ({error}); {name} stays "
                           "interpreted", RuntimeWarning, stacklevel=2)
             return function
-    return ca.external(name, str(library))
+    return function if loaded is None else loaded
+
+
+def _identity(path: Path) -> tuple[int, int]:
+    """(inode, modification time in ns) of a file: a file renamed over it changes both."""
+    status = path.stat()
+    return status.st_ino, status.st_mtime_ns
+
+
+def _load(name: str, library: Path, rebuilt: bool = False) -> ca.Function | None:
+    """The cache entry loaded as a CasADi external, or None (with a warning) when it does not
+    load: an entry whose record matches may still not load on this machine (a cache shared with
+    a machine of another CPU type or C library). The caller then rebuilds it once; a rebuilt
+    entry that does not load either leaves the function interpreted."""
+    try:
+        return ca.external(name, str(library))
+    except RuntimeError as error:
+        reason = _load_error(library, error)
+        if rebuilt:
+            warnings.warn(f"jit: the rebuilt library {library} does not load either ({reason}); "
+                          f"{name} stays interpreted", RuntimeWarning, stacklevel=3)
+        else:
+            warnings.warn(f"jit: the cached library {library} does not load on this machine "
+                          f"({reason}); rebuilding it", RuntimeWarning, stacklevel=3)
+        return None
+
+
+def _load_error(library: Path, error: Exception) -> str:
+    """The loader's reason from CasADi's long message (its "Error code: PATH: reason" line for
+    the entry's own path), else the message's first line."""
+    marker = f"Error code: {library}: "
+    for line in str(error).splitlines():
+        if marker in line:
+            return line.split(marker, 1)[1].strip()
+    lines = str(error).strip().splitlines()
+    return lines[0] if lines else type(error).__name__
 
 
 def _record_path(library: Path) -> Path:
@@ -107,28 +157,80 @@ def verified(library: Path) -> bool:
 
 def _build(name: str, source: Path, library: Path) -> bool:
     """Compile `source` into the cache entry `library` (and its record), both by atomic renames
-    of private files; False (with a warning) if the compiler fails."""
+    of private files; False (with a warning) if the compiler fails. An interrupt (a signal's
+    KeyboardInterrupt) ends the whole compile (`run_compiler`) and leaves no private file."""
     report_activity(f"compiling {name} to C (first run with this model; cached for the next "
                     "runs, about half a minute)")
     start = time.perf_counter()
     partial = library.with_name(f".{library.name}.{os.getpid()}.partial")
     record = _record_path(library)
+    record_partial = record.with_name(f".{record.name}.{os.getpid()}.partial")
     try:
-        subprocess.run([COMPILER, *FLAGS, "-o", str(partial), str(source), "-lm"], check=True,
-                       capture_output=True)
-        record_partial = record.with_name(f".{record.name}.{os.getpid()}.partial")
+        run_compiler([COMPILER, *FLAGS, "-o", str(partial), str(source), "-lm"], source.parent)
         record_partial.write_text(f"{partial.stat().st_size} {_digest(partial)}\n",
                                   encoding="ascii")
         record.unlink(missing_ok=True)     # never a record that vouches for the old library
         partial.replace(library)           # atomic: a process never loads half a file
         record_partial.replace(record)
     except (OSError, subprocess.CalledProcessError) as error:
-        partial.unlink(missing_ok=True)
         warnings.warn(f"jit: compiling {name} failed ({error}); it stays interpreted",
                       RuntimeWarning, stacklevel=3)
         return False
+    finally:
+        partial.unlink(missing_ok=True)
+        record_partial.unlink(missing_ok=True)
     COMPILE_SECONDS[name] = time.perf_counter() - start
     return True
+
+
+#: s: after SIGTERM, how long an interrupted compiler may take to clean up before SIGKILL
+COMPILER_GRACE_S = 2.0
+
+
+def run_compiler(command: list[str], work_directory: Path) -> None:
+    """Run the C compiler in a process group of its own, its temporary files in `work_directory`
+    (TMPDIR), and raise CalledProcessError if it fails.
+
+    gcc runs cc1 and as as its children. If this process is interrupted while it waits (any
+    exception: a signal's KeyboardInterrupt), the whole group gets SIGTERM (gcc removes its
+    temporary files), then SIGKILL once gcc has exited or after COMPILER_GRACE_S, and the
+    interrupt goes on: nothing of the compile outlives the run. (subprocess.run kills gcc alone,
+    and cc1 went on compiling as an orphan.) In its own group the compiler does not get a
+    terminal's Ctrl-C itself: this process ends it.
+    """
+    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                               process_group=0,
+                               env={**os.environ, "TMPDIR": str(work_directory)})
+    try:
+        out, err = process.communicate()
+    except BaseException:
+        _end_process_group(process)
+        raise
+    if process.returncode:
+        raise subprocess.CalledProcessError(process.returncode, command, out, err)
+
+
+def _end_process_group(process: subprocess.Popen) -> None:
+    """SIGTERM to the compiler's group; SIGKILL to what is left of it once gcc has exited (not
+    yet reaped, so that its pid, the group's id, cannot be reused) or after the grace time;
+    then gcc is reaped."""
+    group = process.pid  # process_group=0: gcc leads its own group
+    with contextlib.suppress(ProcessLookupError):
+        os.killpg(group, signal.SIGTERM)
+    deadline = time.monotonic() + COMPILER_GRACE_S
+    while time.monotonic() < deadline and not _exited(process):
+        time.sleep(0.01)
+    with contextlib.suppress(ProcessLookupError):
+        os.killpg(group, signal.SIGKILL)
+    process.wait()
+
+
+def _exited(process: subprocess.Popen) -> bool:
+    """The child has exited (it is not reaped: waitid with WNOWAIT)."""
+    try:
+        return os.waitid(os.P_PID, process.pid, os.WEXITED | os.WNOHANG | os.WNOWAIT) is not None
+    except ChildProcessError:  # reaped already
+        return True
 
 
 @contextlib.contextmanager
