@@ -217,6 +217,8 @@ class OcpConstruction:
             acc_end, lam_end = self.acc[:, k], self.lam[:, k]
         end_force = self.model.stance_ground_force(self.q[k + 1], self.v[k + 1], acc_end,
                                                    lam_end, p)
+        if k == 0:
+            self.end_force_0 = end_force  # the stance foot's load at node 1 under u_0
         mu, scale = st.friction_coefficient, self.load_scale(end_force[1])
         self.cop_rows(u[0], end_force[1], scale, k, False, "_end")
         self.stage("friction_end", ca.vertcat(mu * end_force[1] - end_force[0],
@@ -313,12 +315,25 @@ class OcpConstruction:
             momentum = weight * 0.1  # N s scale of the impulse
             rows += [impulse[1] / momentum, (mu * impulse[1] - impulse[0]) / momentum,
                      (mu * impulse[1] + impulse[0]) / momentum]
+            if st.impact_model == "unilateral":
+                rows += self.rear_impulse_rows(maps, impulse, momentum, mu)
             low = np.deg2rad(st.theta_min_deg[2] + st.torso_margin_deg)
             high = np.deg2rad(st.theta_max_deg[2] - st.torso_margin_deg)
             torso_ahead = qn[2] + TORSO_LOOKAHEAD_S * ca.dot(
                 maps[TOUCHDOWN_LAYOUT["torso_velocity_1"]], vn)
             rows += [torso_ahead - low, high - torso_ahead]
         self.add("td_compatibility", ca.vertcat(*rows) + off, 0.0, np.inf, node, soft=True)
+
+    def rear_impulse_rows(self, maps, front_impulse, momentum: float, mu: float) -> list:
+        """impact_model = "unilateral": a touchdown at node 1 keeps the rear foot down only where
+        its impulse over the impact, P = A P_front + impact_duration_s F_rear- (A the rear impulse
+        gain at node 1, F_rear- the stance foot's load there under u_0; the plant's rule,
+        core/plant_checks.resolve_impact), pushes inside the friction cone: P_z >= 0 and
+        |P_x| <= mu P_z, in units of `momentum` (N s)."""
+        gain = ca.reshape(maps[TOUCHDOWN_LAYOUT["rear_gain_1"]], 2, 2).T  # row-major
+        rear = gain @ front_impulse + self.st.impact_duration_s * self.end_force_0
+        return [rear[1] / momentum, (mu * rear[1] - rear[0]) / momentum,
+                (mu * rear[1] + rear[0]) / momentum]
 
     # -- node rows: (7), (9)-(11), (12)-(15), progress -----------------------------------------
     def node_rows(self, k: int, terrain: dict) -> None:

@@ -14,13 +14,16 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
+from typing import ClassVar
 
 from biped_cosim.interface.component import parameter_field
+from biped_cosim.core.plant_checks import DEFAULT_IMPACT_DURATION_S
 from biped_cosim.core.robot import TABLE2_THETA_MAX_DEG, TABLE2_THETA_MIN_DEG, TORQUE_LIMIT_NM
 
 SOLVERS = ("sqp-rti", "sqp", "ipopt")
 QP_OPTIONS = ("library", "mpc")
 MODELS = ("exact", "rbf")
+IMPACT_MODELS = ("paper", "unilateral")  # as the plant's (core/plant_checks.py)
 LIFT_OFF_RULES = ("rear_force", "capture_point", "at_impact", "never")
 
 # Fixed values used by both the OCP (ocp.py, ocp_build.py, swing_geometry.py) and the torque
@@ -46,14 +49,23 @@ class NmpcSettings:
     Four kinds: the paper's values; values the paper's rows need and the paper does not give;
     mechanisms that close a gap the paper leaves (one setting each, its "off" value the paper's;
     their fixed numbers are the module constants named in docs/nmpc.md, "Settings"); numerics.
+
+    `dt` must equal the co-simulation's macro step (checked before a run: the Controller takes it
+    as its `macro_step_parameter`): the controller solves once per macro step, the plant holds
+    each torque over that step, and the OCP's first interval, the one-step predictor and the
+    disturbance estimate (velocity error / dt) all take that interval to be dt.
     """
+
+    #: the field the master's macro step must equal (interface.component.Component)
+    macro_step_parameter: ClassVar[str] = "dt"
 
     # -- the paper's values: horizon (Section 6) ------------------------------------------
     Np: int = parameter_field(5, "1", "prediction horizon (nodes); paper: 5", 1, 60)
     Nc: int = parameter_field(4, "1", "control horizon: torques after node Nc-1 are held (move "
                               "blocking); paper: 4", 1, 60)
     dt: float = parameter_field(0.030, "s", "sampling time of the prediction and of the "
-                                "controller; paper: 30 ms", 1e-3, 0.2)
+                                "controller, which must equal the master's macro step; paper: "
+                                "30 ms", 1e-3, 0.2)
     # -- the paper's values: cost (5)-(6) -----------------------------------------------------
     Q: float = parameter_field(100.0, "1", "weight of the normalised ZMP/CoP term (5); paper: 100",
                                0.0)
@@ -64,8 +76,9 @@ class NmpcSettings:
                                            "lower joint-angle limits (Table 2, our convention)")
     theta_max_deg: tuple = parameter_field(TABLE2_THETA_MAX_DEG, "deg",
                                            "upper joint-angle limits (Table 2, our convention)")
-    torque_limit_nm: float = parameter_field(TORQUE_LIMIT_NM, "N.m", "|u_i| limit (8); paper 350",
-                                             0.0)
+    torque_limit_nm: float = parameter_field(TORQUE_LIMIT_NM, "N.m", "|u_i| limit (8), at least 1 "
+                                             "N.m (the OCP scales the torques by it); paper 350",
+                                             1.0)
     com_velocity_min_mps: float = parameter_field(0.0, "m/s", "lower bound of the COM's "
                                                   "horizontal velocity (9); paper: 0")
     hip_height_min_m: float = parameter_field(
@@ -148,6 +161,15 @@ class NmpcSettings:
         "exchange; the foothold behind the capture point and, with touchdown_torque, the new "
         "stance leg's torque for after the release; a double support, as at the start, ends by "
         "capture_point), never (the paper: no rule)")
+    impact_model: str = parameter_field(
+        "unilateral", "", "the contact the touchdown rows plan for, as the plant's impact_model "
+        "(the default: the plant's default): unilateral (the rear foot's impulse over the impact, "
+        "with impact_duration_s times its load before it, must push inside the friction cone, so "
+        "that the rear foot stays down and double support follows) or paper (map (4): the ground "
+        "may pull the rear foot; no such rows)")
+    impact_duration_s: float = parameter_field(
+        DEFAULT_IMPACT_DURATION_S, "s", 'impact_model = "unilateral": the impact duration the '
+        "touchdown rows assume (the plant's impact_duration_s, whose default this is)", 0.0, 0.05)
     touchdown_torque: bool = parameter_field(
         True, "", "near a touchdown (nmpc.TOUCHDOWN_TORQUE_HEIGHT_M) also solve the OCP of the "
         "phase after it, at the state where the plan lands the foot, and send its first torque as "
@@ -200,7 +222,7 @@ class NmpcSettings:
                 >= 0.5 * (self.theta_max_deg[2] - self.theta_min_deg[2])):
             problems.append("torso_margin_deg leaves no room inside the torso limits")
         choices = dict(solver=SOLVERS, model=MODELS, lift_off_rule=LIFT_OFF_RULES,
-                       qp_options=QP_OPTIONS)
+                       qp_options=QP_OPTIONS, impact_model=IMPACT_MODELS)
         for name, allowed in choices.items():
             if getattr(self, name) not in allowed:
                 problems.append(f"{name} must be one of {', '.join(allowed)}; got "

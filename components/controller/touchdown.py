@@ -12,13 +12,15 @@ import numpy as np
 
 #: The touchdown maps' vector: per node 0 and 1 the 4x5 matrix (row-major) and 4-vector giving
 #: (front Fx, front Fz, rear Fx, rear Fz) of the double support under u_0; for node 1 also the
-#: impulse map (2x5, row-major) and the torso's post-impact velocity row (1x5), both on v_1.
+#: impulse map (2x5, row-major) and the torso's post-impact velocity row (1x5), both on v_1, and
+#: the rear impulse gain A (2x2, row-major: P_rear = A P_front, BipedModel.rear_impulse_gain).
 TOUCHDOWN_LAYOUT = {
     "forces_matrix_0": slice(0, 20), "forces_offset_0": slice(20, 24),
     "forces_matrix_1": slice(24, 44), "forces_offset_1": slice(44, 48),
     "impulse_1": slice(48, 58), "torso_velocity_1": slice(58, 63),
+    "rear_gain_1": slice(63, 67),
 }
-TOUCHDOWN_MAP_SIZE = 63
+TOUCHDOWN_MAP_SIZE = 67
 
 
 def touchdown_maps(model, theta0, theta_dot0, theta1, theta_dot1) -> np.ndarray:
@@ -55,5 +57,5 @@ def touchdown_maps(model, theta0, theta_dot0, theta1, theta_dot1) -> np.ndarray:
         parts += [matrix.ravel(), offset]
         maps[node] = (gamma, pi)
     gamma1, pi1 = maps[1]
-    parts += [gamma1.ravel(), pi1[2]]
+    parts += [gamma1.ravel(), pi1[2], model.rear_impulse_gain(np.asarray(theta1, float)).ravel()]
     return np.concatenate(parts)
