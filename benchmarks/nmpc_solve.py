@@ -11,7 +11,7 @@
    solver with `qp_options = "library"` (qpOASES's own defaults).
 
     .venv/bin/python benchmarks/nmpc_solve.py [--seconds 4] [--stairs 0.2:0.35,...] [--jit]
-        [--json out.json]
+        [--qp-solvers] [--json out.json]
 
 The targets (brief): median < 5 ms and p95 < 30 ms per step on this 2-core machine.
 """
@@ -29,7 +29,8 @@ import numpy as np
 from biped_cosim.components.controller import codegen
 from biped_cosim.components.controller.ocp import PhaseOcp
 from biped_cosim.components.controller.settings import NmpcSettings
-from biped_cosim.components.controller.solver import Ipopt, RealTimeIteration, make_solver
+from biped_cosim.components.controller.solver import (OTHER_QP_SOLVERS, Ipopt,
+                                                      RealTimeIteration, SqpMethod, make_solver)
 from biped_cosim.cosim import Master, load_system
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -70,7 +71,7 @@ def measure_variant(name: str, settings: NmpcSettings, problems, u_ref,
     compile_start = time.perf_counter()
     codegen.COMPILE_SECONDS.clear()
     solvers = {}
-    solver_classes = {"sqp-rti": RealTimeIteration, "ipopt": Ipopt}
+    solver_classes = {"sqp-rti": RealTimeIteration, "ipopt": Ipopt, "sqp": SqpMethod}
     for phase in (0, 1):
         ocp = PhaseOcp(settings, phase)
         # without options: the controller's own solver (solver.make_solver)
@@ -100,6 +101,41 @@ def measure_variant(name: str, settings: NmpcSettings, problems, u_ref,
                 build_s=round(build_s, 2), compile_s=round(compile_s, 2), first_torques=torques)
 
 
+def compare_qp_solvers(problems, settings: NmpcSettings, budget_s: float) -> list[dict]:
+    """The recorded problems through sqpmethod with qpOASES (`settings.qp_options`) and with each
+    of OTHER_QP_SOLVERS, from the same warm starts; each solver's replay stops after `budget_s`
+    (its row says how many problems it solved). Prints and returns the table's rows: solve ms
+    median / p95 / max, failures, first-torque difference to qpOASES' (N m, median / p90)."""
+    ocps = {phase: PhaseOcp(settings, phase) for phase in (0, 1)}
+    reference, rows = None, []
+    print(f"\n{'QP solver':10s} {'solved':>7s} {'median':>9s} {'p95':>9s} {'max':>9s} "
+          f"{'fail':>5s} {'|du0 - qpOASES| med/p90 (N m)':>30s}")
+    for qpsol in ("qpoases",) + tuple(OTHER_QP_SOLVERS):
+        solvers = {phase: SqpMethod(ocp, settings.sqp_max_iter, qpsol=qpsol)
+                   for phase, ocp in ocps.items()}
+        times, failures, torques, start = [], 0, [], time.perf_counter()
+        for phase, P, guess, lam in problems:
+            result = solvers[phase].solve(P, guess, lam)
+            times.append(result.time_ms)
+            failures += not result.usable
+            torques.append(first_torque(ocps[phase], result.w, P) if result.usable else None)
+            if time.perf_counter() - start > budget_s:
+                break
+        reference = torques if reference is None else reference
+        errors = [float(np.max(np.abs(a - b))) for a, b in zip(torques, reference)
+                  if a is not None and b is not None]
+        t = np.array(times)
+        row = dict(qpsol=qpsol, solved=len(t), median_ms=float(np.median(t)),
+                   p95_ms=float(np.percentile(t, 95)), max_ms=float(t.max()), failures=failures,
+                   du0_median_nm=float(np.median(errors)),
+                   du0_p90_nm=float(np.percentile(errors, 90)))
+        rows.append(row)
+        print(f"{qpsol:10s} {row['solved']:7d} {row['median_ms']:9.2f} {row['p95_ms']:9.2f} "
+              f"{row['max_ms']:9.1f} {failures:5d} "
+              f"{row['du0_median_nm']:14.3g} / {row['du0_p90_nm']:.3g}", flush=True)
+    return rows
+
+
 def qp_seconds(solver) -> float:
     """Seconds the last solve spent in its QPs, by sqpmethod's own timer; 0 for the other solvers
     (and after a failure, when the solver was rebuilt)."""
@@ -123,13 +159,24 @@ def main(argv=None) -> int:
     parser.add_argument("--seconds", type=float, default=4.0)
     parser.add_argument("--stairs", default="0.2:0.35,0.2:0.35,0.2:0.35")
     parser.add_argument("--jit", action="store_true", help="also the jit-compiled variants")
+    parser.add_argument("--qp-solvers", action="store_true",
+                        help="instead: sqpmethod with qpOASES and with each other QP solver "
+                             "(daqp, osqp, proxqp, piqp, qrqp, highs), first torques against "
+                             "qpOASES'")
+    parser.add_argument("--qp-budget-s", type=float, default=240.0,
+                        help="--qp-solvers: stop a QP solver's replay after this many seconds")
     parser.add_argument("--json", default="")
     args = parser.parse_args(argv)
 
-    base = NmpcSettings()
+    base = NmpcSettings(impact_model="paper")  # the controller of the recorded run (biped_base)
     problems = record(args.seconds, args.stairs, {})
     print(f"recorded {len(problems)} control steps ({sum(p[0] == 0 for p in problems)} single, "
           f"{sum(p[0] == 1 for p in problems)} double support) on stairs {args.stairs!r}")
+    if args.qp_solvers:
+        rows = compare_qp_solvers(problems, base.with_(jit=args.jit), args.qp_budget_s)
+        if args.json:
+            Path(args.json).write_text(json.dumps(rows, indent=1))
+        return 0
 
     # without "+ jit" the functions stay interpreted (jit = False; the controller's default is
     # jit = True, the "sqp ... + jit" row)

@@ -491,3 +491,19 @@ def test_a_reset_solver_repeats_a_fresh_solve_and_builds_are_not_solve_time(ssp)
     start, at_start = time.perf_counter(), solver.build_ms
     solver._built(time.sleep, 0.05)
     assert solver._elapsed_ms(start, at_start) < 20.0
+
+
+def test_sqp_can_use_another_qp_solver_and_names_an_unknown_one():
+    """benchmarks/nmpc_solve.py --qp-solvers: sqpmethod with daqp instead of qpOASES solves the
+    recorded lift-off problem to the same cost (within 1 %); an unknown QP solver is refused."""
+    data = np.load(Path(__file__).parent / "data" / "lift_off_qp_runaway.npz")
+    ocp = PhaseOcp(SETTINGS, int(data["phase"]))
+    with pytest.raises(ValueError, match="qpsol must be qpoases or one of daqp"):
+        SqpMethod(ocp, qpsol="quadprog")
+    costs = {}
+    for qpsol in ("qpoases", "daqp"):
+        result = SqpMethod(ocp, SETTINGS.sqp_max_iter, qpsol=qpsol).solve(data["P"],
+                                                                           data["guess"])
+        assert result.usable, qpsol
+        costs[qpsol] = float(ocp.evaluate(result.w, data["P"])[7])
+    assert costs["daqp"] == pytest.approx(costs["qpoases"], rel=0.01)

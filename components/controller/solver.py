@@ -86,6 +86,13 @@ FAST_QPOASES = dict(LIBRARY_QPOASES, enableEqualities=True, initialStatusBounds=
                     numRefinementSteps=0, enableNZCTests=False, enableFlippingBounds=False,
                     enableDriftCorrection=0, enableCholeskyRefactorisation=0)
 QPOASES_OPTIONS = {"library": LIBRARY_QPOASES, "mpc": FAST_QPOASES}
+#: the other QP solvers of CasADi's conic interface that SqpMethod can use instead of qpOASES
+#: (benchmarks/nmpc_solve.py compares them), with their output silenced and a failed QP
+#: returned to sqpmethod (which then reports the solve failed) instead of raised
+OTHER_QP_SOLVERS = {name: {"error_on_fail": False, **options} for name, options in {
+    "daqp": {}, "osqp": {"osqp": {"verbose": False}}, "proxqp": {}, "piqp": {},
+    "qrqp": {"print_iter": False, "print_header": False, "print_info": False},
+    "highs": {"highs": {"output_flag": False}}}.items()}
 #: sqp: stopping tolerance on the dual infeasibility (sqpmethod's tol_du)
 SQP_TOL_DU = 1e-2
 #: a solution further than this outside the variable bounds (slacks >= 0, the acceleration box) is
@@ -214,12 +221,17 @@ class RealTimeIteration(_Base):
 
 
 class SqpMethod(_Base):
-    """CasADi sqpmethod + qpOASES with the Gauss-Newton Hessian."""
+    """CasADi sqpmethod + qpOASES with the Gauss-Newton Hessian. `qpsol`: another QP solver
+    (OTHER_QP_SOLVERS, for benchmarks; the re-solve of a result outside the bounds stays
+    qpOASES')."""
 
     name = "sqp"
 
-    def __init__(self, ocp: PhaseOcp, max_iter: int = 20):
+    def __init__(self, ocp: PhaseOcp, max_iter: int = 20, qpsol: str = "qpoases"):
         super().__init__(ocp)
+        if qpsol != "qpoases" and qpsol not in OTHER_QP_SOLVERS:
+            raise ValueError(f"qpsol must be qpoases or one of {', '.join(OTHER_QP_SOLVERS)}; "
+                             f"got {qpsol!r}")
         lam_f = ca.SX.sym("lam_f")
         lam_g = ca.SX.sym("lam_g", ocp.ng)
         hess = self._function("nlp_hess_l", [ocp.w, ocp.P, lam_f, lam_g],
@@ -234,8 +246,9 @@ class SqpMethod(_Base):
         self._nlp_function = ca.Function("nlp", [ocp.w, ocp.P], [ocp.f, ocp.g], ["x", "p"],
                                          ["f", "g"])
         self._options = {
-            "qpsol": "qpoases",
-            "qpsol_options": dict(QPOASES_OPTIONS[self.settings.qp_options]),
+            "qpsol": qpsol,
+            "qpsol_options": dict(OTHER_QP_SOLVERS[qpsol] if qpsol != "qpoases"
+                                  else QPOASES_OPTIONS[self.settings.qp_options]),
             "hess_lag": hess, "jac_fg": jac_fg, "max_iter": max_iter, "print_time": False,
             "print_header": False, "print_iteration": False, "print_status": False,
             "error_on_fail": False, "tol_pr": 1e-6, "tol_du": SQP_TOL_DU,
@@ -248,9 +261,10 @@ class SqpMethod(_Base):
         self._robust_solver = None
 
     def _new_solver(self, qp_options=None) -> ca.Function:
+        """The sqpmethod solver; `qp_options`: qpOASES with these options instead."""
         options = dict(self._options)
         if qp_options is not None:
-            options["qpsol_options"] = dict(qp_options)
+            options["qpsol"], options["qpsol_options"] = "qpoases", dict(qp_options)
         with quiet_native_stdout():
             return self._built(ca.nlpsol, f"sqp_{self.ocp.phase}", "sqpmethod",
                                self._nlp_function, options)
