@@ -58,3 +58,16 @@ def test_a_walking_touchdown_pulls_the_rear_foot_for_every_landing_in_the_cone(
     theta = double_support_posture(front_x, front_z, 0.8 if front_z else 0.9, hip_fraction)
     gain = MODEL.rear_impulse_gain(theta)
     assert gain[1, 1] + MU * abs(gain[1, 0]) < 0.0, gain
+
+
+def test_the_touchdown_maps_carry_the_models_rear_impulse_gain():
+    """The controller's touchdown maps (components/controller/touchdown.py) compute the rear
+    impulse gain from the terms they already hold: the same as BipedModel.rear_impulse_gain."""
+    from biped_cosim.components.controller.touchdown import TOUCHDOWN_LAYOUT, touchdown_maps
+    from biped_cosim.components.plant import DEFAULT_INITIAL_THETA
+    theta0 = np.array(DEFAULT_INITIAL_THETA)
+    theta1 = theta0 + np.array([0.02, -0.01, 0.0, 0.03, -0.02])
+    rates = np.array([0.3, 0.6, -0.1, 1.5, -0.6])
+    maps = touchdown_maps(MODEL, theta0, rates, theta1, rates)
+    gain = maps[TOUCHDOWN_LAYOUT["rear_gain_1"]].reshape(2, 2)
+    np.testing.assert_allclose(gain, MODEL.rear_impulse_gain(theta1), atol=1e-12)

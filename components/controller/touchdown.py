@@ -38,6 +38,8 @@ def touchdown_maps(model, theta0, theta_dot0, theta1, theta_dot1) -> np.ndarray:
         Dinv_Jt = np.linalg.solve(D, J.T)
         gamma = -np.linalg.solve(J @ Dinv_Jt, J)  # impulse = gamma @ v
         pi = np.eye(5) + Dinv_Jt @ gamma  # v+ = pi @ v
+        # the rear impulse gain P_rear = A P_front (BipedModel.rear_impulse_gain) from these terms
+        rear_gain = model.total_mass * Jc @ Dinv_Jt - np.eye(2)
         v_plus = pi @ v
         D, bias, J, jdot_v, Jc, jcdot_v = model._terms(q, v_plus)
         kkt = np.zeros((7, 7))
@@ -55,7 +57,7 @@ def touchdown_maps(model, theta0, theta_dot0, theta1, theta_dot1) -> np.ndarray:
         matrix = np.vstack([lam_u, rear_u])
         offset = np.concatenate([lam_0, rear_0])
         parts += [matrix.ravel(), offset]
-        maps[node] = (gamma, pi)
-    gamma1, pi1 = maps[1]
-    parts += [gamma1.ravel(), pi1[2], model.rear_impulse_gain(np.asarray(theta1, float)).ravel()]
+        maps[node] = (gamma, pi, rear_gain)
+    gamma1, pi1, rear_gain1 = maps[1]
+    parts += [gamma1.ravel(), pi1[2], rear_gain1.ravel()]
     return np.concatenate(parts)
