@@ -29,8 +29,8 @@ from biped_cosim.interface.component import (Component, ComponentError, Componen
                                              parameter_field, vector_ports)
 from biped_cosim.core.plant_backend import (DOUBLE_SUPPORT, SINGLE_SUPPORT, HybridBackend,
                                             HybridState, IntegrationSettings)
-from biped_cosim.core.plant_checks import (DEFAULT_IMPACT_DURATION_S, IMPACT_MODELS,
-                                           MAX_IMPACT_DURATION_S, CheckSettings,
+from biped_cosim.core.plant_checks import (DRAKE_DEFAULT_STIFFNESS_NPM, FROM_STIFFNESS,
+                                           IMPACT_MODELS, MAX_IMPACT_DURATION_S, CheckSettings,
                                            classify_landing, stance_cop_x, zmp_margin)
 from biped_cosim.core.robot import RobotParameters
 from biped_cosim.core.terrain import (Terrain, TerrainError, format_stairs, parse_stairs,
@@ -144,10 +144,16 @@ class PlantParameters:
                                         '(map (4)), a front foot unloading in double support is a '
                                         'fall')
     impact_duration_s: float = parameter_field(
-        DEFAULT_IMPACT_DURATION_S, "s", 'impact_model "unilateral": how long a touchdown\'s impact '
-        "lasts (default: Drake's default contact for this robot; 0: an instant, the rigid limit "
-        "of map (4)); the rear foot stays down where its impulse plus this times its load before "
-        "the touchdown pushes (docs/plant.md)", 0.0, MAX_IMPACT_DURATION_S)
+        FROM_STIFFNESS, "s", 'impact_model "unilateral": how long a touchdown\'s impact lasts; the '
+        "rear foot stays down where its impulse plus this duration times its load before the "
+        "touchdown pushes (docs/plant.md). -1 (default): the quarter period (pi / 2) sqrt(m / k) "
+        "of the sole's spring k = contact_stiffness_npm under the landing ankle's vertical "
+        "effective mass m; 0: an instant, the rigid limit of map (4); > 0: this fixed duration",
+        FROM_STIFFNESS, MAX_IMPACT_DURATION_S)
+    contact_stiffness_npm: float = parameter_field(
+        DRAKE_DEFAULT_STIFFNESS_NPM, "N/m", "the sole's contact stiffness behind impact_duration_s "
+        "= -1 (default: Drake's default point contact for this robot, its weight over 1 mm)",
+        1.0, 1e12)
     min_sole_on_tread: float = parameter_field(1.0, "1", "least fraction of the sole on the tread "
                                                "at a landing (the toe may overhang the tread's "
                                                "end; the support polygon is the part on the tread)",
@@ -197,6 +203,7 @@ class PlantParameters:
                              penetration_tolerance=self.penetration_tolerance,
                              impact_model=self.impact_model,
                              impact_duration_s=self.impact_duration_s,
+                             contact_stiffness_npm=self.contact_stiffness_npm,
                              min_sole_on_tread=self.min_sole_on_tread)
 
     def integration_settings(self) -> IntegrationSettings:
@@ -359,7 +366,8 @@ class Plant(Component):
         self._summary = {"macro_steps": 0, "inside_steps": 0, "min_zmp_margin_m": math.inf,
                          "max_abs_torque_nm": 0.0, "min_com_vx": math.inf,
                          "initial_stance_x": state.stance_ankle[0], "events": 0,
-                         "event_log": [], "max_abs_torso_rad": 0.0}
+                         "event_log": [], "max_abs_torso_rad": 0.0, "pre_impact": [],
+                         "last_pre_impact": None}
         self._update_outputs()
 
     # -- the initial state ---------------------------------------------------------------
@@ -444,6 +452,7 @@ class Plant(Component):
             summary["max_abs_torque_nm"] = max(summary["max_abs_torque_nm"], max(abs(v) for v in u))
         worst_margin = math.inf
         torques = u
+        summary["pre_impact"] = []
         try:
             for k, (a, b) in enumerate(zip(cuts[:-1], cuts[1:])):
                 report = self.backend.advance(a, b - a, torques, external + self._push_torque(a),
@@ -453,6 +462,7 @@ class Plant(Component):
                     summary["max_abs_torque_nm"] = max(summary["max_abs_torque_nm"],
                                                        max(abs(v) for v in torques))
                 worst_margin = min(worst_margin, report.min_zmp_margin)
+                self._record_pre_impact(summary)
                 summary["min_com_vx"] = min(summary["min_com_vx"], report.min_com_vx)
                 if report.events:
                     summary["events"] += len(report.events)
@@ -473,6 +483,28 @@ class Plant(Component):
                                                abs(float(self.outputs["theta[3]"])))
         for i in range(5):
             self.outputs[f"u_held[{i + 1}]"] = u[i]
+
+    def _record_pre_impact(self, summary: dict) -> None:
+        """The backend's pre-impact states of its last advance, as `pre_impact_records`."""
+        for s in getattr(self.backend, "touchdown_states", ()):
+            record = {"time_s": float(s.time), "theta": tuple(float(v) for v in s.theta),
+                      "theta_dot": tuple(float(v) for v in s.theta_dot),
+                      "stance_ankle": tuple(float(v) for v in s.stance_ankle),
+                      "stance_leg": int(s.stance_leg), "step_count": int(s.step_count)}
+            summary["pre_impact"] = summary["pre_impact"] + [record]
+            summary["last_pre_impact"] = record
+
+    @property
+    def pre_impact_records(self) -> list[dict]:
+        """The state just before each touchdown (a step ahead, not a step back) in the last macro
+        step, in the labelling before it: dicts of time_s (s), theta (rad), theta_dot (rad/s),
+        stance_ankle (world x, z in m), stance_leg, step_count (the steps before this one). Part of
+        get_state/set_state, as is `last_pre_impact` (the last such record of the run so far)."""
+        return list(self._summary.get("pre_impact", []))
+
+    @property
+    def last_pre_impact(self) -> dict | None:
+        return self._summary.get("last_pre_impact")
 
     def _update_outputs(self) -> None:
         snapshot = self.backend.snapshot()
@@ -512,7 +544,8 @@ class Plant(Component):
     # -- state and summary -------------------------------------------------------------------
     def _get_state(self):
         return {"hybrid": self.backend.state,
-                "summary": dict(self._summary, event_log=list(self._summary["event_log"]))}
+                "summary": dict(self._summary, event_log=list(self._summary["event_log"]),
+                                pre_impact=list(self._summary.get("pre_impact", [])))}
 
     def _set_state(self, internal) -> None:
         self.backend.reset(internal["hybrid"])

@@ -38,10 +38,10 @@ from biped_cosim.core.plant_backend import (DOUBLE_SUPPORT, SINGLE_SUPPORT, Hybr
                                       relabel_torques)
 from biped_cosim.core.plant_checks import (BEHIND, EVENT_PROBE_S, CheckSettings,
                                            ContactSample, assumption_margins, classify_landing,
-                                           describe_violation, fall_reason, is_new_step,
-                                           just_lifted, min_margin, resolve_impact, sole_support,
-                                           touchdown_witness, violated, violated_at_event,
-                                           zmp_margin)
+                                           describe_violation, effective_mass_z, fall_reason,
+                                           is_new_step, just_lifted, min_margin, resolve_impact,
+                                           sole_support, touchdown_witness, violated,
+                                           violated_at_event, zmp_margin)
 from biped_cosim.core.robot import TORSO, RobotParameters
 from biped_cosim.core.terrain import Terrain
 
@@ -148,6 +148,9 @@ class HandDerivedBackend:
         self._stance_support = (0.0, self.foot_length)
         #: the last impact's ImpactOutcome (diagnostics and tests)
         self.last_impact_outcome = None
+        #: the state just before each touchdown (a step ahead) of the last `advance`, in the
+        #: labelling before it (the Poincare section, analysis/poincare.py)
+        self.touchdown_states: list[HybridState] = []
         self._cache_key: bytes | None = None
         self._cache_value = None
 
@@ -176,6 +179,7 @@ class HandDerivedBackend:
     def advance(self, t0: float, h: float, u, external_torso_torque: float,
                 lift_off_request: bool, touchdown_torques=None) -> StepReport:
         report = StepReport()
+        self.touchdown_states = []
         self._touchdown_torques = touchdown_torques
         t_end = float(t0) + float(h)
         s = self._state.evolve(time=float(t0))
@@ -423,6 +427,7 @@ class HandDerivedBackend:
         counts = is_new_step(s.front_lift_x, ankle[0], self.foot_length)
         ascended = s.stairs_ascended + (1 if counts and new_z > old_z + 1e-9 else 0)
         descended = s.stairs_descended + (1 if counts and new_z < old_z - 1e-9 else 0)
+        self.touchdown_states.append(s)  # the pre-impact state
         report.events.append(HybridEvent(
             s.time, "touchdown", f"swing foot at x={ankle[0]:.4f} m on the tread at z={new_z:.4f} "
             f"m, landing at ({landing[0]:.3g}, {landing[1]:.3g}) m/s, impulse ({impulse[0]:.4g}, "
@@ -436,9 +441,9 @@ class HandDerivedBackend:
         s = self._hold_touchdown_torques(s)
         vx, vz = outcome.rear_velocity
         report.events.append(HybridEvent(
-            s.time, "release_rear", f"the ground would pull the rear foot (P_z = "
-            f"{rear[1]:.4g} N.s): released at ({vx:.4g}, {vz:.4g}) m/s; stance foot now at "
-            f"x={s.stance_ankle[0]:.4f} m"))
+            s.time, "release_rear", f"the ground cannot hold the rear foot down (pinned impulse "
+            f"P = ({rear[0]:.4g}, {rear[1]:.4g}) N.s, its load aside): released at ({vx:.4g}, "
+            f"{vz:.4g}) m/s; stance foot now at x={s.stance_ankle[0]:.4f} m"))
         return s
 
     def _on_treads(self, s: HybridState) -> HybridState:
@@ -482,10 +487,13 @@ class HandDerivedBackend:
         theta_dot_plus, impulse = self.model.impact_map(theta, theta_dot_minus)
         stance = self.model.rear_impact_impulse(theta, theta_dot_minus, theta_dot_plus, impulse)
         before = self._sample_vector(SINGLE_SUPPORT, np.r_[theta, theta_dot_minus])
+        landing_mass = effective_mass_z(self.model.mass_matrix(theta),
+                                        self.model.swing_ankle_jacobian(theta))
         outcome = resolve_impact((theta_dot_plus, impulse, stance),
                                  lambda: self.model.released_impact_map(theta, theta_dot_minus),
                                  self.checks, released_foot=released_foot,
-                                 rear_load=before[_F_STANCE:_F_STANCE + 2])
+                                 rear_load=before[_F_STANCE:_F_STANCE + 2],
+                                 effective_mass_kg=landing_mass)
         self.last_impact_outcome = outcome
         return outcome, stance
 

@@ -36,6 +36,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
+
 from biped_cosim.core.terrain import Terrain
 
 SINGLE_SUPPORT = 0
@@ -43,10 +45,14 @@ DOUBLE_SUPPORT = 1
 IMPACT_MODELS = ("unilateral", "paper")
 #: s: the longest impact duration accepted (a touchdown is over within a few tens of ms)
 MAX_IMPACT_DURATION_S = 0.05
-#: s: the default impact duration: the median of Drake's compliant touchdowns of the README demo
-#: at the point stiffness Drake's MultibodyPlant gives this robot by default (its weight over the
-#: default penetration allowance of 1 mm: 4.9e5 N/m), critically damped (docs/plant.md)
+#: s: the controller's default impact duration (components/controller/settings.py): the median of
+#: Drake's compliant touchdowns of the README demo at DRAKE_DEFAULT_STIFFNESS_NPM (docs/plant.md)
 DEFAULT_IMPACT_DURATION_S = 0.007
+#: impact_duration_s: this value (the default) means "from the sole's stiffness" (`impact_duration`)
+FROM_STIFFNESS = -1.0
+#: N/m: the sole's contact stiffness that Drake's MultibodyPlant gives this robot by default (its
+#: weight over the default penetration allowance, MultibodyPlantConfig.penetration_allowance 1 mm)
+DRAKE_DEFAULT_STIFFNESS_NPM = 4.86e5
 
 #: Link segments as (name, lower point, upper point) over the point names of `ContactSample.points`.
 LINK_SEGMENTS = (
@@ -74,11 +80,15 @@ class CheckSettings:
     #: "paper": both feet pinned at an impact (map (4)), a front normal force reaching zero is a
     #: fall
     impact_model: str = "unilateral"
-    #: s, "unilateral" only: how long a touchdown's impact lasts on the contact (0: an instant,
-    #: the rigid limit of map (4)). Over it the load that the stance foot carried just before the
-    #: touchdown acts with the impact's impulse, so the rear foot stays down where
-    #: P_rear + impact_duration_s F_rear- pushes (docs/plant.md, "The impact's duration")
-    impact_duration_s: float = DEFAULT_IMPACT_DURATION_S
+    #: s, "unilateral" only: how long a touchdown's impact lasts on the contact. Over it the load
+    #: that the stance foot carried just before the touchdown acts with the impact's impulse, so
+    #: the rear foot stays down where P_rear + duration F_rear- pushes (docs/plant.md, "The
+    #: impact's duration"). FROM_STIFFNESS (-1, the default): the quarter period of the sole's
+    #: spring `contact_stiffness_npm` under the landing ankle's effective mass (`impact_duration`);
+    #: 0: an instant, the rigid limit of map (4); > 0: this fixed duration
+    impact_duration_s: float = FROM_STIFFNESS
+    #: N/m, "unilateral" with impact_duration_s = FROM_STIFFNESS: the sole's contact stiffness
+    contact_stiffness_npm: float = DRAKE_DEFAULT_STIFFNESS_NPM
     #: least fraction of the sole that must rest on the tread at a landing (1.0: the whole sole);
     #: the heel (the ankle) must always be on it, so only the toe may overhang a tread's end
     min_sole_on_tread: float = 1.0
@@ -87,16 +97,34 @@ class CheckSettings:
         if self.impact_model not in IMPACT_MODELS:
             raise ValueError(f'impact_model must be one of {IMPACT_MODELS}, got '
                              f'{self.impact_model!r}')
-        if not (math.isfinite(self.impact_duration_s)
-                and 0.0 <= self.impact_duration_s <= MAX_IMPACT_DURATION_S):
-            raise ValueError(f"impact_duration_s must be in [0, {MAX_IMPACT_DURATION_S:g}] s, got "
+        if not (self.impact_duration_s == FROM_STIFFNESS or (
+                math.isfinite(self.impact_duration_s)
+                and 0.0 <= self.impact_duration_s <= MAX_IMPACT_DURATION_S)):
+            raise ValueError(f"impact_duration_s must be in [0, {MAX_IMPACT_DURATION_S:g}] s or "
+                             f"{FROM_STIFFNESS:g} (from contact_stiffness_npm), got "
                              f"{self.impact_duration_s!r}")
+        if not (math.isfinite(self.contact_stiffness_npm) and self.contact_stiffness_npm > 0.0):
+            raise ValueError(f"contact_stiffness_npm must be > 0 N/m, got "
+                             f"{self.contact_stiffness_npm!r}")
         if not 0.0 < self.min_sole_on_tread <= 1.0:
             raise ValueError(f"min_sole_on_tread must be in (0, 1], got {self.min_sole_on_tread!r}")
 
     @property
     def unilateral(self) -> bool:
         return self.impact_model == "unilateral"
+
+    def impact_duration(self, effective_mass_kg: float) -> float:
+        """How long a touchdown's impact lasts (s): 0 for "paper" (map (4), instant); a fixed
+        `impact_duration_s` >= 0; else (FROM_STIFFNESS) the quarter period (pi / 2) sqrt(m / k) of
+        the sole's spring k = `contact_stiffness_npm` under the landing ankle's vertical effective
+        mass m (kg, `effective_mass_z`), at most MAX_IMPACT_DURATION_S."""
+        if not self.unilateral:
+            return 0.0
+        if self.impact_duration_s != FROM_STIFFNESS:
+            return self.impact_duration_s
+        quarter = 0.5 * math.pi * math.sqrt(max(float(effective_mass_kg), 0.0)
+                                            / self.contact_stiffness_npm)
+        return min(quarter, MAX_IMPACT_DURATION_S)
 
 
 @dataclass(frozen=True)
@@ -400,36 +428,60 @@ class ImpactOutcome:
     violation: str | None
 
 
+def effective_mass_z(mass_matrix, ankle_jacobian) -> float:
+    """The vertical effective mass (kg) of a point with Jacobian J (2 x n) on a system of mass
+    matrix M: 1 / (J M^-1 J^T)_zz, what the ground feels when that point lands."""
+    jacobian = np.asarray(ankle_jacobian, float)
+    mobility = jacobian @ np.linalg.solve(np.asarray(mass_matrix, float), jacobian.T)
+    return float(1.0 / mobility[1, 1])
+
+
 def resolve_impact(pinned, release, settings: CheckSettings, released_foot: str = "rear foot",
-                   rear_load=(0.0, 0.0)) -> ImpactOutcome:
+                   rear_load=(0.0, 0.0), effective_mass_kg: float = 0.0) -> ImpactOutcome:
     """The impact's complementarity with a unilateral rear contact.
 
     `pinned` = (theta_dot_plus, front impulse, rear impulse) of the impact with both feet pinned
     (map (4) and the rear ankle's reaction impulse); `release()` -> (theta_dot_plus, front
     impulse, rear ankle velocity) of the impact with the rear foot free (the extended model),
     called only when needed. "paper": always pinned (map (4)); only the front impulse is checked.
-    "unilateral": pinned if the rear foot's impulse over the impact pushes, P_z >= 0, with
-    P = the pinned rear impulse + settings.impact_duration_s * `rear_load` (the ground's force
-    (F_x, F_z) (N) on that foot just before the touchdown; an instant impact: P = the pinned
-    impulse); then P must also lie inside the friction cone, else the rear foot slips at the
-    impact. Else released, which needs the rear foot to move up (v_z >= 0) and the front impulse
-    to push inside its cone.
+    "unilateral": pinned if the rear foot's impulse over the impact pushes inside its friction
+    cone, with P = the pinned rear impulse + settings.impact_duration(`effective_mass_kg`) *
+    `rear_load` (the ground's force (F_x, F_z) (N) on that foot just before the touchdown;
+    `effective_mass_kg` the landing ankle's vertical effective mass (kg); an instant impact: P =
+    the pinned impulse). Else released, which needs the rear foot to move up (v_z >= 0) and the
+    front impulse to push inside its cone. Where P pushes outside the cone and the release is not
+    consistent, the rear foot slips at the impact (a violation).
     """
     theta_dot, front, rear = pinned
     front = (float(front[0]), float(front[1]))
-    duration = settings.impact_duration_s if settings.unilateral else 0.0
+    duration = settings.impact_duration(effective_mass_kg)
     rear = (float(rear[0]) + duration * float(rear_load[0]),
             float(rear[1]) + duration * float(rear_load[1]))
     tol = settings.impulse_tolerance
     mu = settings.friction_coefficient
     if not settings.unilateral or rear[1] >= -tol:
         violation = impulse_violation(front, mu, tol)
-        if violation is None and settings.unilateral and not abs(rear[0]) <= mu * rear[1] + tol:
+        slips = settings.unilateral and not abs(rear[0]) <= mu * rear[1] + tol
+        if violation is None and slips:
             violation = (f"{released_foot} would slip at the impact: |P_x| = {abs(rear[0]):.4g} "
                          f"N.s > mu P_z = {mu * rear[1]:.4g} N.s")
+            # the ground cannot hold the rear foot still: it leaves instead where that is
+            # consistent (it moves up, the front impulse inside its cone)
+            released = _released_outcome(release(), rear, released_foot, mu, tol)
+            if released.violation is None:
+                return released
         return ImpactOutcome(False, tuple(float(v) for v in theta_dot), front, rear, (0.0, 0.0),
                              violation)
-    theta_dot, front, velocity = release()
+    return _released_outcome(release(), rear, released_foot, mu, tol)
+
+
+def _released_outcome(released, pinned_rear, released_foot: str, mu: float,
+                      tol: float) -> ImpactOutcome:
+    """The impact with the rear foot free, from `released` = (theta_dot_plus, front impulse, rear
+    ankle velocity); a violation where the rear foot would move into the ground or the front
+    impulse leaves its cone (`pinned_rear`: the pinned rear impulse, for the message)."""
+    theta_dot, front, velocity = released
+    rear = pinned_rear
     front = (float(front[0]), float(front[1]))
     velocity = (float(velocity[0]), float(velocity[1]))
     violation = None

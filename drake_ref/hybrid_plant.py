@@ -79,9 +79,10 @@ from biped_cosim.core.plant_backend import (DOUBLE_SUPPORT, SINGLE_SUPPORT, Hybr
                                       relabel_torques)
 from biped_cosim.core.plant_checks import (BEHIND, EVENT_PROBE_S, CheckSettings,
                                            ContactSample, assumption_margins, classify_landing,
-                                           describe_violation, fall_reason, is_new_step,
-                                           just_lifted, min_margin, resolve_impact, sole_support,
-                                           touchdown_witness, violated, violated_at_event)
+                                           describe_violation, effective_mass_z, fall_reason,
+                                           is_new_step, just_lifted, min_margin, resolve_impact,
+                                           sole_support, touchdown_witness, violated,
+                                           violated_at_event)
 from biped_cosim.core.terrain import Terrain
 from biped_cosim.drake_ref import coordinates
 from biped_cosim.drake_ref.floating import DrakeFloatingBiped
@@ -630,8 +631,9 @@ class DrakeHybridBiped(LeafSystem):
             self.relabel(working, keep_torques=False)
             vx, vz = outcome.rear_velocity
             working.new_events.append(HybridEvent(
-                working.time, "release_rear", f"the ground would pull the rear foot: released at "
-                f"({vx:.4g}, {vz:.4g}) m/s; stance foot now at x={working.stance_ankle[0]:.4f} m"))
+                working.time, "release_rear", f"the ground cannot hold the rear foot down: "
+                f"released at ({vx:.4g}, {vz:.4g}) m/s; stance foot now at "
+                f"x={working.stance_ankle[0]:.4f} m"))
         if working.touchdown_torques is not None:  # the controller's torque for after it
             working.mode = replace(working.mode, torques=working.touchdown_torques)
 
@@ -656,8 +658,12 @@ class DrakeHybridBiped(LeafSystem):
             after, front, _, velocity = self.floating.impact(theta, theta_dot_minus,
                                                              rear_pinned=False)
             return after, front, velocity
+        self._load(theta, theta_dot_minus)
+        landing_mass = effective_mass_z(self._mass_and_bias()[0],
+                                        self._swing_jacobian_and_bias()[0])
         outcome = resolve_impact((theta_dot_plus, impulse, rear), release, self.checks,
-                                 released_foot, rear_load=rear_load)
+                                 released_foot, rear_load=rear_load,
+                                 effective_mass_kg=landing_mass)
         self.last_impact_outcome = outcome
         return outcome
 

@@ -62,8 +62,9 @@ def test_resolve_impact_pins_a_pushed_rear_foot_and_releases_a_pulled_one():
     assert not resolve_impact(pulled, release, paper).released          # map (4), as written
     sinking = lambda: ((9.0,) * 5, (0.1, 2.0), (0.0, -0.05))  # noqa: E731
     assert "neither pinned nor released" in resolve_impact(pulled, sinking, unilateral).violation
-    slipping = ((1.0,) * 5, (0.1, 2.0), (2.0, 1.0))
-    assert "rear foot would slip" in resolve_impact(slipping, release, unilateral).violation
+    slipping = ((1.0,) * 5, (0.1, 2.0), (2.0, 1.0))  # pushed, outside the friction cone
+    assert resolve_impact(slipping, release, unilateral).released  # it may leave: it does
+    assert "rear foot would slip" in resolve_impact(slipping, sinking, unilateral).violation
 
 
 # -- the transitions in the plant ---------------------------------------------------------------

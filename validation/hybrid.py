@@ -211,10 +211,16 @@ UNILATERAL_SCENARIOS = {
     "released_rear_foot": (dict(push_torque=15.0, push_start=0.715, push_duration=0.1,
                                 impact_duration_s=0.0), 45,
                            ("touchdown", "release_rear", "relanding_rear")),
-    # the same touchdown on the default contact (an impact of DEFAULT_IMPACT_DURATION_S): the rear
+    # the same touchdown on the default contact (the quarter period of Drake's default stiffness
+    # under the landing ankle's effective mass, each plant from its own M and J): the rear
     # foot's load keeps it down, double support follows
     "lasting_impact": (dict(push_torque=15.0, push_start=0.715, push_duration=0.1), 45,
                        ("touchdown", "lift_off_request")),
+    # the same touchdown on a fixed impact duration of 7 ms instead of the default sole
+    # stiffness's quarter period
+    "fixed_duration_impact": (dict(push_torque=15.0, push_start=0.715, push_duration=0.1,
+                                   impact_duration_s=0.007), 45,
+                              ("touchdown", "lift_off_request")),
     # 300 N m forward on the torso in the initial double support: the front foot unloads at once
     "front_foot_lift_off": (dict(push_torque=300.0, push_start=0.1, push_duration=0.15), 6,
                             ("lift_off_front",)),

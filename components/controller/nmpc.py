@@ -26,7 +26,7 @@ from biped_cosim.components.controller.delay import OneStepPredictor
 from biped_cosim.components.controller.disturbance import DisturbanceEstimator
 from biped_cosim.components.controller.lift_off import DoubleSupportState, lift_off_requested
 from biped_cosim.components.controller.ocp import DOUBLE_SUPPORT, LAYOUT, SINGLE_SUPPORT, PhaseOcp
-from biped_cosim.components.controller.touchdown import touchdown_maps
+from biped_cosim.components.controller.touchdown import impact_maps_ahead, touchdown_maps
 from biped_cosim.components.controller.settings import FRONT_MIN_FORCE_FRACTION, NmpcSettings
 from biped_cosim.components.controller.solver import (STATUS_FAILED, STATUS_LATE,
                                                       STATUS_NOT_CONVERGED, STATUS_OK,
@@ -273,11 +273,14 @@ class Nmpc:
         return high >= low
 
     def _set_touchdown_maps(self, ocp, w, P, theta, theta_dot) -> None:
-        """P's touchdown maps: at the measured state (node 0) and at w's prediction of node 1."""
+        """P's touchdown maps: at the measured state (node 0) and at w's prediction of node 1 (and,
+        impact_model "unilateral", of the nodes ahead)."""
         values = ocp.evaluate(w, P)
-        q1 = np.asarray(values[1])[:, 1]
-        v1 = np.asarray(values[2])[:, 1]
-        P[LAYOUT.slices["touchdown"]] = touchdown_maps(self.model, theta, theta_dot, q1, v1)
+        qs, vs = np.asarray(values[1]), np.asarray(values[2])
+        P[LAYOUT.slices["touchdown"]] = touchdown_maps(self.model, theta, theta_dot, qs[:, 1],
+                                                       vs[:, 1])
+        if self.settings.impact_model == "unilateral":
+            P[LAYOUT.slices["impact_ahead"]] = impact_maps_ahead(self.model, qs.T, vs.T)
 
     def _near_touchdown(self, theta, P, height: float = 0.03) -> bool:
         """The swing heel is ahead of the stance ankle and within `height` of its destination."""

@@ -18,7 +18,8 @@ from biped_cosim.components.controller.settings import (
     REAR_MIN_FORCE_FRACTION, SMOOTHING_M, STANCE_MIN_FORCE_FRACTION, SWITCH_WIDTH_M,
     TOUCHDOWN_FORCE_FRACTION, TOUCHDOWN_FRICTION_COEFFICIENT)
 from biped_cosim.components.controller.swing_geometry import logistic, smooth_max
-from biped_cosim.components.controller.touchdown import TOUCHDOWN_LAYOUT
+from biped_cosim.components.controller.touchdown import (IMPACT_AHEAD_NODES, IMPACT_AHEAD_SIZE,
+                                                        TOUCHDOWN_LAYOUT)
 from biped_cosim.core import rbf
 from biped_cosim.core.robot import PARAMETER_LAYOUT
 
@@ -48,6 +49,7 @@ class OcpConstruction:
         self.weight = ca.sum1(masses) * gravity
         self.g, self.lbg, self.ubg, self.blocks = [], [], [], []
         self.torques, self.forces, self.cops, self.zmp_errors = [], [], [], []
+        self.end_forces = []  # the stance foot's load at node k + 1 (end of stage k)
         self.residuals, self.exp_terms, self.progress = [], [], []
 
     # -- rows of g ------------------------------------------------------------------------------
@@ -219,6 +221,7 @@ class OcpConstruction:
                                                    lam_end, p)
         if k == 0:
             self.end_force_0 = end_force  # the stance foot's load at node 1 under u_0
+        self.end_forces.append(end_force)
         mu, scale = st.friction_coefficient, self.load_scale(end_force[1])
         self.cop_rows(u[0], end_force[1], scale, k, False, "_end")
         self.stage("friction_end", ca.vertcat(mu * end_force[1] - end_force[0],
@@ -335,6 +338,38 @@ class OcpConstruction:
         return [rear[1] / momentum, (mu * rear[1] - rear[0]) / momentum,
                 (mu * rear[1] + rear[0]) / momentum]
 
+    def impact_ahead_rows(self) -> None:
+        """impact_model = "unilateral", single support: a touchdown at node k of
+        IMPACT_AHEAD_NODES (within the horizon) must push the front foot inside its friction cone
+        and keep the rear foot down inside its own (as node 1's rows), so that the landing is
+        shaped before it is one sample away: front impulse Gamma_k v_k, rear impulse
+        A_k Gamma_k v_k + impact_duration_s F_k (F_k the stance load at node k), the maps at the
+        previous plan's node k. On where the heel at node k is within ~1-2 cm of its destination
+        (off above, and below ~1.5 cm, a prediction already past its touchdown), softened by
+        sigma_k."""
+        if self.double or self.st.impact_model != "unilateral":
+            return
+        par, weight = self.par, self.weight
+        mu, momentum = TOUCHDOWN_FRICTION_COEFFICIENT, weight * 0.1
+        for j, k in enumerate(IMPACT_AHEAD_NODES):
+            if k > self.N:
+                break
+            block = par["impact_ahead"][j * IMPACT_AHEAD_SIZE:(j + 1) * IMPACT_AHEAD_SIZE]
+            gamma = ca.reshape(block[:10], 5, 2).T  # row-major
+            gain = ca.reshape(block[10:14], 2, 2).T
+            impulse = gamma @ self.v[k]
+            rear = gain @ impulse + self.st.impact_duration_s * self.end_forces[k - 1]
+            heel = self.model.points(self.q[k], self.p)[:, 4]
+            height = heel[1] - par["dest_z"]
+            near = (0.5 * (1.0 - ca.tanh((height - 0.015) / 0.005))
+                    * 0.5 * (1.0 + ca.tanh((height + 0.015) / 0.005)))
+            active = par["td_enable"] * logistic(par["direction"] * heel[0], SWITCH_WIDTH_M) * near
+            rows = ca.vertcat(impulse[1], mu * impulse[1] - impulse[0],
+                              mu * impulse[1] + impulse[0], rear[1], mu * rear[1] - rear[0],
+                              mu * rear[1] + rear[0]) / momentum
+            self.add("impact_ahead", rows + 3.0 * (1.0 - active) ** 2 + self.sigma[k - 1], 0.0,
+                     np.inf, k, soft=True)
+
     # -- node rows: (7), (9)-(11), (12)-(15), progress -----------------------------------------
     def node_rows(self, k: int, terrain: dict) -> None:
         points = self.model.points(self.q[k], self.p)
@@ -439,6 +474,7 @@ class OcpConstruction:
         for k in range(self.N):
             self.stage_rows(k)
         self.touchdown_rows()
+        self.impact_ahead_rows()
         # joint limits (7), (10) are parameters (the controller relaxes theta1 when descending);
         # the torso's are tightened by the margin
         margin = np.zeros(5)

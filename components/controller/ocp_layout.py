@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from biped_cosim.components.controller.touchdown import TOUCHDOWN_MAP_SIZE
+from biped_cosim.components.controller.touchdown import IMPACT_AHEAD_MAP_SIZE, TOUCHDOWN_MAP_SIZE
 from biped_cosim.core import rbf
 from biped_cosim.core.robot import PARAMETER_VECTOR_SIZE, table2_limits_rad
 
@@ -40,7 +40,8 @@ class ParameterLayout:
         offset = 0
         for name, size in (("theta", 5), ("theta_dot", 5), ("model", PARAMETER_VECTOR_SIZE),
                            *((n, 1) for n in TERRAIN_NAMES), ("touchdown", TOUCHDOWN_MAP_SIZE),
-                           ("theta_low", 5), ("theta_high", 5), ("network", rbf.NETWORK_SIZE)):
+                           ("theta_low", 5), ("theta_high", 5), ("network", rbf.NETWORK_SIZE),
+                           ("impact_ahead", IMPACT_AHEAD_MAP_SIZE)):
             self.slices[name] = slice(offset, offset + size)
             offset += size
         self.size = offset

@@ -22,6 +22,13 @@ TOUCHDOWN_LAYOUT = {
 }
 TOUCHDOWN_MAP_SIZE = 67
 
+#: impact_model = "unilateral": the nodes past node 1 at which a touchdown's impulses are checked
+#: too (ocp_build.impact_ahead_rows), each with its impulse map Gamma_k (2x5) and rear impulse gain
+#: A_k (2x2), row-major, at the previous plan's prediction of node k
+IMPACT_AHEAD_NODES = (2, 3, 4, 5)
+IMPACT_AHEAD_SIZE = 14
+IMPACT_AHEAD_MAP_SIZE = IMPACT_AHEAD_SIZE * len(IMPACT_AHEAD_NODES)
+
 
 def touchdown_maps(model, theta0, theta_dot0, theta1, theta_dot1) -> np.ndarray:
     """The touchdown maps as one vector (numeric; `model` is a BipedModel).
@@ -61,3 +68,21 @@ def touchdown_maps(model, theta0, theta_dot0, theta1, theta_dot1) -> np.ndarray:
     gamma1, pi1, rear_gain1 = maps[1]
     parts += [gamma1.ravel(), pi1[2], rear_gain1.ravel()]
     return np.concatenate(parts)
+
+
+def impact_maps_ahead(model, thetas, theta_dots) -> np.ndarray:
+    """For each node k of IMPACT_AHEAD_NODES: the impulse map Gamma_k (impulse = Gamma_k v_k) and
+    the rear impulse gain A_k = m J_com D^-1 J^T - I (P_rear = A_k P_front) of map (4) at
+    (thetas[k], theta_dots[k]) (rad, rad/s; node 0 the measured state); zeros past the horizon."""
+    parts = np.zeros(IMPACT_AHEAD_MAP_SIZE)
+    for j, k in enumerate(IMPACT_AHEAD_NODES):
+        if k >= len(thetas):
+            break
+        q, v = np.asarray(thetas[k], float), np.asarray(theta_dots[k], float)
+        D, _, J, _, Jc, _ = model._terms(q, v)
+        Dinv_Jt = np.linalg.solve(D, J.T)
+        gamma = -np.linalg.solve(J @ Dinv_Jt, J)
+        rear_gain = model.total_mass * Jc @ Dinv_Jt - np.eye(2)
+        parts[j * IMPACT_AHEAD_SIZE:(j + 1) * IMPACT_AHEAD_SIZE] = np.concatenate(
+            [gamma.ravel(), rear_gain.ravel()])
+    return parts
