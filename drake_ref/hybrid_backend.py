@@ -34,8 +34,8 @@ import numpy as np
 from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
 from pydrake.systems.framework import EventStatus
 
-from biped_cosim.core.plant_backend import (HybridEvent, HybridState, IntegrationSettings,
-                                            PlantSnapshot,
+from biped_cosim.core.plant_backend import (SINGLE_SUPPORT, HybridEvent, HybridState,
+                                            IntegrationSettings, PlantSnapshot,
                                       StepReport)
 from biped_cosim.core.plant_checks import CheckSettings, zmp_margin
 from biped_cosim.core.terrain import Terrain
@@ -129,6 +129,13 @@ class DrakeBackend:
         self._fix_inputs(np.zeros(NUM_LINKS), 0.0, False)
         self._torso_torque = 0.0
         self._report: StepReport | None = None
+        #: the state just before each touchdown (a step ahead) of the last `advance`, in the
+        #: labelling before it (the Poincare section, analysis/poincare.py): the state at the
+        #: monitor call before the one that first sees the touchdown's event (Drake applies a
+        #: witness's update at the start of the step after the one that ended at its zero)
+        self.touchdown_states: list[HybridState] = []
+        self._before_touchdown: HybridState | None = None
+        self._touchdowns_seen = 0
         self.simulator.set_monitor(self._monitor)
 
     # -- the protocol ---------------------------------------------------------------------------
@@ -170,9 +177,12 @@ class DrakeBackend:
             return report
         self._fix_inputs(u, external_torso_torque, lift_off_request, touchdown_torques)
         self._report = report
+        self.touchdown_states = []
+        self._touchdowns_seen = 0
         try:
             self._restart_integrator()
             self.simulator.Initialize()
+            self._watch_touchdowns(self.system.get_mode(context))
             if not self.system.get_mode(context).fallen:
                 self.simulator.AdvanceTo(t_end)
         except (RuntimeError, ValueError, np.linalg.LinAlgError) as error:
@@ -227,6 +237,7 @@ class DrakeBackend:
         """After every integrator step: the step's statistics; stop once fallen."""
         report = self._report
         mode = self.system.get_mode(context)
+        self._watch_touchdowns(mode)
         if report is not None and not mode.fallen:
             sample, value = self._sample()
             report.min_zmp_margin = min(report.min_zmp_margin,
@@ -237,6 +248,16 @@ class DrakeBackend:
         if mode.fallen:
             return EventStatus.ReachedTermination(self.system, mode.fall_reason)
         return EventStatus.DidNothing()
+
+    def _watch_touchdowns(self, mode) -> None:
+        """Keep the single-support state of this monitor call; when a new touchdown event
+        appears, the state kept at the call before is its pre-impact state."""
+        count = sum(1 for event in mode.events if event.kind == "touchdown")
+        if count > self._touchdowns_seen and self._before_touchdown is not None:
+            self.touchdown_states.append(self._before_touchdown)
+        self._touchdowns_seen = count
+        single = mode.phase == SINGLE_SUPPORT and not mode.fallen
+        self._before_touchdown = self.state if single else None
 
     def _numerical_failure(self, reason: str) -> None:
         """A Drake integration error: a fall at the last state the simulator reached."""

@@ -81,7 +81,8 @@ def test_replace_state_keeps_the_stance_foot_and_refuses_the_ground():
 @pytest.mark.slow
 def test_two_walks_give_a_fixed_point_and_finite_eigenvalues(tmp_path):
     result = run_poincare(CONFIGS / "flat_ground.toml", 2,
-                          settings=PoincareSettings(walks=2, walk_time_s=5.0))
+                          settings=PoincareSettings(walks=2, walk_time_s=5.0,
+                                                    section="after_lift_off"))
     assert result["section_points"] >= 2
     assert len(result["fixed_point"]) == 10
     assert result["columns_failed"] == []
