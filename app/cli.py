@@ -3,7 +3,7 @@
     biped-cosim run CONFIG --out DIR [--stop-time S] [--set INSTANCE.PARAM=VALUE]...
                     [--engine native|libcosim] [--quiet] [--no-plots] [--fail-on-fall]
     biped-cosim check CONFIG [--set ...] [--stop-time S]   validate a config, run nothing
-    biped-cosim plot DIR                                   redraw DIR/plots from DIR/results.csv
+    biped-cosim plot DIR [--quiet]                         redraw DIR/plots from DIR/results.csv
     biped-cosim validate --json FILE                       cross-validation (validation/report.py)
     biped-cosim fmus build --out DIR [--component NAME]... build FMI 2.0 FMUs (docs/fmus.md)
     biped-cosim fmus build --ssp FILE CONFIG [--set ...]  the system as an SSP 1.0 archive
@@ -96,6 +96,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     plot = commands.add_parser("plot", help="redraw DIR/plots/ from DIR/results.csv")
     plot.add_argument("dir", metavar="DIR")
+    plot.add_argument("--quiet", action="store_true",
+                      help="no progress (by default a line per file on stderr)")
 
     validate = commands.add_parser("validate", help="cross-validate the model against Drake")
     validate.add_argument("--json", required=True, metavar="FILE", help="report file to write")
@@ -153,6 +155,19 @@ def _add_analysis_commands(commands) -> None:
     poincare.add_argument("--walk-time", type=float, default=8.0, metavar="S",
                           help="simulated time of each walk (s)")
     poincare.add_argument("--seed", type=int, default=0)
+    poincare.add_argument("--section", choices=("pre_impact", "after_lift_off"),
+                          default="pre_impact",
+                          help="the state just before each touchdown (the paper's, default), or "
+                               "the communication point 0.15 s after each lift-off")
+    poincare.add_argument("--deltas", default="0.05,0.02,0.01,0.005,0.002", metavar="D1,D2,...",
+                          help="pre_impact: the central-difference steps of the sweep at the "
+                               "fixed point found by Newton (rad, rad/s)")
+    poincare.add_argument("--maps", default="1,2", metavar="STEPS",
+                          help="pre_impact: the maps analysed: 1 (a step), 2 (a stride), or both")
+    poincare.add_argument("--skip-steps", type=int, default=3, metavar="N",
+                          help="the section points of the first N touchdowns are transients")
+    poincare.add_argument("--plot", metavar="PNG",
+                          help="also draw the eigenvalues and the unit circle (and the paper's)")
     lyapunov = analyses.add_parser("lyapunov", help="the Delta V <= 0 claim (Theorem 1) on a run")
     lyapunov.add_argument("--run", required=True, metavar="DIR",
                           help="a run directory written by `biped-cosim run` (its results.csv)")
@@ -191,12 +206,18 @@ def _print_warnings(system) -> None:
         print(f"biped-cosim: {warning}", file=sys.stderr)
 
 
+def _plot_run_after_the_run(directory, *, drawn=None, progress=None):
+    """biped_cosim.app.plots.plot_run, imported when called: the plots' imports (matplotlib,
+    about 0.4 s of CPU) are not before the run's first step."""
+    from biped_cosim.app.plots import plot_run
+    return plot_run(directory, drawn=drawn, progress=progress)
+
+
 def command_run(args) -> int:
     from biped_cosim.cosim.rundir import RunDirectoryError, check_output_path
     from biped_cosim.cosim.run import RunInterrupted, describe_end, run_system
-    plot_run = None
-    if not args.no_plots:  # matplotlib is imported only for a run that plots
-        from biped_cosim.app.plots import plot_run
+    # matplotlib is imported only for a run that plots, and only once its simulation has ended
+    plot_run = None if args.no_plots else _plot_run_after_the_run
     try:
         check_output_path(args.out)
     except RunDirectoryError as error:
@@ -260,7 +281,6 @@ def _tell_notes(notes: list) -> None:
 
 
 def command_plot(args) -> int:
-    from biped_cosim.app.plots import plot_run
     from biped_cosim.cosim.progress import ProgressBar
     from biped_cosim.cosim.results import ResultsError
     directory = Path(args.dir)
@@ -268,8 +288,10 @@ def command_plot(args) -> int:
         raise CliError(f"{directory}: no results.csv to plot (run `biped-cosim run CONFIG --out "
                        f"{directory}` first)")
     _tell_run_state(directory)
+    from biped_cosim.app.plots import plot_run
     notes: list[str] = []
-    bar = ProgressBar(0.0, 0.0, 0)
+    # the progress: a line redrawn on a terminal, else a line per file; none with --quiet
+    bar = ProgressBar(0.0, 0.0, 0, enabled=False if args.quiet else None, lines=not args.quiet)
     try:
         files = plot_run(directory, notes=notes, progress=bar.activity)
     except ResultsError as error:
@@ -347,8 +369,8 @@ def command_analyze(args) -> int:
             write_json(report, args.json)
         print(format_report(report))
         return EXIT_OK
-    from biped_cosim.analysis.poincare import (AnalysisError, PoincareSettings, print_progress,
-                                               run_poincare, write_json)
+    from biped_cosim.analysis.poincare import (AnalysisError, PoincareSettings, parse_numbers,
+                                               print_progress, run_poincare, write_json)
     from biped_cosim.cosim.issues import ConfigError
 
     if args.jobs < 1:
@@ -357,13 +379,21 @@ def command_analyze(args) -> int:
         raise CliError(f"analyze poincare: --walks needs at least 1 walk, got {args.walks}")
     _check_writable_file(args.json, "--json")
     try:
+        deltas, maps = parse_numbers(args.deltas, "--deltas"), parse_numbers(args.maps, "--maps")
         settings = PoincareSettings(walks=args.walks, delta=args.delta, walk_time_s=args.walk_time,
-                                    seed=args.seed)
+                                    seed=args.seed, section=args.section, deltas=deltas,
+                                    maps=tuple(int(m) if m.is_integer() else m for m in maps),
+                                    skip_steps=args.skip_steps)
         result = run_poincare(args.config, args.walks, args.overrides, settings, jobs=args.jobs,
                               progress=print_progress, scheduler=args.scheduler)
     except (AnalysisError, ConfigError) as error:
         raise CliError(f"analyze poincare: {error}") from None
     write_json(result, args.json)
+    if args.plot:
+        from biped_cosim.analysis.poincare_plot import plot_eigenvalues
+        plot_eigenvalues(result, args.plot)
+    for warning in result.get("warnings", []):
+        print(f"analyze poincare: warning: {warning}", file=sys.stderr)
     if result.get("max_abs_eigenvalue") is None:
         print(f"analyze poincare: {result.get('error')}; details in {args.json}", file=sys.stderr)
         return EXIT_FAILED
@@ -473,22 +503,49 @@ def main(argv: list[str] | None = None) -> int:
     called with argv (tests, scripts), the previous handlers are back when it returns. (A
     signal before this function runs, in the interpreter's start and the imports of this
     module, about 0.15 s, acts as Python's default: a traceback or the signal's death.)
+    As the program, `run` and `plot` then end the process at once (_exit_without_teardown).
     """
     guard = InterruptGuard().install()
+    command: list[str] = []
     try:
-        return _main(argv, guard)
+        status = _main(argv, guard, command)
     finally:
         guard.settle()
         if argv is None:
             guard.ignore_until_exit()
         else:
             guard.uninstall()
+    if argv is None and command and command[0] in ("run", "plot"):
+        _exit_without_teardown(status)
+    return status
 
 
-def _main(argv: list[str] | None, guard: InterruptGuard) -> int:
-    """Parse, run the command, turn what went wrong into one line and an exit status."""
+def _exit_without_teardown(status: int) -> None:
+    """End the program with `status` as Python's exit would, without its teardown of every
+    module and object (for a biped run the NMPC's CasADi graphs: 0.1-0.3 s after the record is
+    final): the atexit handlers run and the standard streams are flushed first. Returns (the
+    ordinary exit follows) when another Python thread still runs or a tracer or profiler
+    (coverage, cProfile) is on: those finish in Python's own exit."""
+    import atexit
+    import threading
+    monitored = any(sys.monitoring.get_tool(tool) for tool in range(6))
+    if threading.active_count() > 1 or sys.gettrace() or sys.getprofile() or monitored:
+        return
+    atexit._run_exitfuncs()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a closed pipe: what it would have got is lost anyway
+            pass
+    os._exit(status)
+
+
+def _main(argv: list[str] | None, guard: InterruptGuard, command: list[str]) -> int:
+    """Parse, run the command, turn what went wrong into one line and an exit status; the
+    command's name is appended to `command`."""
     try:
         args = build_parser().parse_args(argv)
+        command.append(args.command)
         args.interrupts = guard  # command_run gives it to run_system
         return COMMANDS[args.command](args)
     except KeyboardInterrupt as interrupt:

@@ -16,20 +16,33 @@ columns were recorded:
 
 Every other instance (and every instance of a system without a biped) gets generic time-series
 figures of its recorded ports, timeseries_<instance>.png. Matplotlib is used through its
-object-oriented API on the Agg canvas (no pyplot, no global state, no display needed).
+object-oriented API on the Agg canvas (no pyplot, no global state, no display needed): one Figure
+per file, dropped once saved.
+
+Speed (docs/benchmarks.md, "Start-up and plots"): no Python loop per sample (the double-support
+bands are one patch per axes, the stick diagram's figures one LineCollection); a time series with
+more samples than twice the figure's pixel columns is drawn from each column's extremes (what the
+raster shows is the same); and walk.gif, the slowest file, is drawn by a second Python process
+while this one draws the PNGs, when this process may use two or more CPUs and half of one is
+idle (`plot_run(processes=)`, $BIPED_COSIM_PLOT_PROCESSES; a worker that fails or cannot start
+leaves the GIF to this process; the files are the same either way).
 """
 
 from __future__ import annotations
 
 import json
 import math
+import os
 import re
+import subprocess
+import sys
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
+from matplotlib.path import Path as DrawnPath
 
 from biped_cosim.app.biped_geometry import (FOOT_LENGTH_M, LINK_LENGTHS_M, THETA_LIMITS_DEG,
                                             TORQUE_LIMIT_NM,
@@ -42,14 +55,22 @@ TORSO_COLOUR = "0.15"
 TERRAIN_FACE, TERRAIN_EDGE = "0.85", "0.35"
 DSP_SHADE = dict(color="0.6", alpha=0.15, lw=0)
 DPI = 120
+#: walk.gif's frame rate; a second process draws it when it has at least this many frames
+GIF_FPS = 20.0
+GIF_WORKER_MIN_FRAMES = 40
+#: plot_run's `processes` when not given: 1 (one process) or 2 (walk.gif in a second one)
+PROCESSES_VARIABLE = "BIPED_COSIM_PLOT_PROCESSES"
 
 
 class Run:
     """results.csv as numpy arrays, with the run.json metadata (units, parameters) when present."""
 
-    def __init__(self, directory: Path, notes: list | None = None):
+    def __init__(self, directory: Path, notes: list | None = None, rows: int | None = None):
+        """rows: read only the first `rows` rows (what another process drawing the same run saw)."""
         self.directory = Path(directory)
         raw = read_results(self.directory / "results.csv", notes)
+        if rows is not None:
+            raw = {k: v[:rows] for k, v in raw.items()}
         self.columns: dict[str, np.ndarray | list] = {
             k: (np.asarray(v, dtype=float) if v and isinstance(v[0], float) else v)
             for k, v in raw.items()}
@@ -106,19 +127,59 @@ def _save(figure: Figure, path: Path) -> Path:
     return path
 
 
+def _double_support_spans(run: Run, p: str) -> np.ndarray:
+    """(start, end) times of each double-support interval, shape (k, 2): from its first sample
+    to the first sample after it (the last sample for one that lasts to the end)."""
+    phase = run.get(f"{p}.phase") > 0.5
+    if not phase.any():
+        return np.empty((0, 2))
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], phase.astype(np.int8), [0]])))
+    starts, stops = edges[0::2], np.minimum(edges[1::2], len(phase) - 1)
+    return np.column_stack([run.time[starts], run.time[stops]])
+
+
 def _shade_double_support(axes, run: Run, p: str) -> None:
+    """Grey bands over the double-support intervals: one patch of rectangles spanning the axes'
+    height (as axvspan draws each, without a patch per interval)."""
     if not run.has(f"{p}.phase"):
         return
-    phase = run.get(f"{p}.phase") > 0.5
-    t = run.time
-    start = None
-    for i, flag in enumerate(phase):
-        if flag and start is None:
-            start = i
-        if start is not None and (not flag or i == len(phase) - 1):
-            end = i if not flag else i
-            axes.axvspan(t[start], t[end], **DSP_SHADE)
-            start = None
+    spans = _double_support_spans(run, p)
+    if len(spans) == 0:
+        return
+    from matplotlib.patches import PathPatch
+    x0, x1 = spans[:, 0], spans[:, 1]
+    corners = np.stack([np.column_stack([x0, np.zeros_like(x0)]),
+                        np.column_stack([x1, np.zeros_like(x0)]),
+                        np.column_stack([x1, np.ones_like(x0)]),
+                        np.column_stack([x0, np.ones_like(x0)]),
+                        np.column_stack([x0, np.zeros_like(x0)])], axis=1)
+    codes = np.tile([DrawnPath.MOVETO, DrawnPath.LINETO, DrawnPath.LINETO, DrawnPath.LINETO,
+                     DrawnPath.CLOSEPOLY], len(spans))
+    axes.add_patch(PathPatch(DrawnPath(corners.reshape(-1, 2), codes),
+                             transform=axes.get_xaxis_transform(), **DSP_SHADE))
+
+
+def _decimated(t: np.ndarray, y: np.ndarray, pixels: int) -> tuple[np.ndarray, np.ndarray]:
+    """(t, y) cut to each of about `pixels` runs of samples' lowest and highest point, in time
+    order, when there are more than two samples per pixel column (else as given, and also when y
+    has gaps, NaN): the line then covers the same pixels, drawn from far fewer points."""
+    n = len(t)
+    per = -(-n // max(pixels, 1))  # samples per run
+    if n <= 2 * pixels or per < 3 or not np.all(np.isfinite(y)):
+        return t, y
+    whole = (n // per) * per
+    blocks = y[:whole].reshape(-1, per)
+    offsets = np.arange(0, whole, per)
+    keep = np.concatenate([offsets + blocks.argmin(axis=1), offsets + blocks.argmax(axis=1),
+                           np.arange(whole, n), [0, n - 1]])
+    keep = np.unique(keep)
+    return t[keep], y[keep]
+
+
+def _series(axes, t: np.ndarray, y: np.ndarray, **style):
+    """axes.plot(t, y, **style) of a time series, decimated to the figure's pixel columns."""
+    pixels = int(axes.figure.get_figwidth() * axes.figure.dpi)
+    return axes.plot(*_decimated(t, np.asarray(y, dtype=float), pixels), **style)
 
 
 def _time_axis(axes, t: np.ndarray) -> None:
@@ -174,11 +235,14 @@ def _stick_segments(points: dict[str, np.ndarray], i: int):
 
 
 def _stick_samples(hip_x: np.ndarray, spacing: float, max_count: int = 80) -> list[int]:
-    """Samples at least `spacing` metres of hip travel apart (and the first and last)."""
+    """Samples at least `spacing` metres of hip travel apart (and the first and last): each the
+    first sample after the one before that is that far from it."""
     chosen = [0]
-    for i in range(1, len(hip_x)):
-        if abs(hip_x[i] - hip_x[chosen[-1]]) >= spacing:
-            chosen.append(i)
+    while True:
+        later = np.flatnonzero(np.abs(hip_x[chosen[-1] + 1:] - hip_x[chosen[-1]]) >= spacing)
+        if len(later) == 0:
+            break
+        chosen.append(chosen[-1] + 1 + int(later[0]))
     if chosen[-1] != len(hip_x) - 1:
         chosen.append(len(hip_x) - 1)
     if len(chosen) > max_count:
@@ -208,14 +272,20 @@ def figure_stick_diagram(run: Run, p: str, path: Path) -> Path | None:
     axes = figure.add_subplot()
     _draw_terrain(axes, profile, ground_low)
     samples = _stick_samples(points["hip"][:, 0], spacing=0.09)
-    for rank, i in enumerate(samples):
+    from matplotlib.collections import LineCollection
+    from matplotlib.colors import to_rgba
+    segments, colours = [], []
+    for rank, i in enumerate(samples):  # one sample per drawn figure, in drawing order
         stance = legs[i]
         alpha = 0.35 + 0.65 * (rank + 1) / len(samples)
         for segment, role in _stick_segments(points, i):
             colour = (TORSO_COLOUR if role == "torso"
                       else LEG_COLOURS[stance] if role == "stance" else LEG_COLOURS[1 - stance])
-            axes.plot(segment[:, 0], segment[:, 1], color=colour, lw=1.0, alpha=alpha,
-                      solid_capstyle="round", zorder=2)
+            segments.append(segment)
+            colours.append(to_rgba(colour, alpha))
+    axes.add_collection(LineCollection(segments, colors=colours, linewidths=1.0,
+                                       capstyle="round", joinstyle="round", zorder=2),
+                        autolim=False)  # the limits are set below
     axes.plot(points["hip"][:, 0], points["hip"][:, 1], color="0.4", lw=0.8, ls=":", zorder=1,
               label="hip path")
     from matplotlib.lines import Line2D
@@ -297,7 +367,7 @@ def figure_cop(run: Run, p: str, path: Path) -> Path | None:
     top = axes[0]
     top.fill_between(t, heel, heel + FOOT_LENGTH_M, color=LEG_COLOURS[0], alpha=0.18, lw=0,
                      label="stance foot (heel..toe)")
-    top.plot(t, cop, color=LEG_COLOURS[0], lw=1.3, label="stance foot CoP")
+    _series(top, t, cop, color=LEG_COLOURS[0], lw=1.3, label="stance foot CoP")
     if front:
         front_heel = np.where(dsp, run.get(f"{p}.swing_tip_x"), np.nan)
         top.fill_between(t, front_heel, front_heel + FOOT_LENGTH_M, color=LEG_COLOURS[1],
@@ -313,7 +383,7 @@ def figure_cop(run: Run, p: str, path: Path) -> Path | None:
     middle.axhspan(0.0, FOOT_LENGTH_M * 100, color="tab:green", alpha=0.08, lw=0)
     for bound in (0.0, FOOT_LENGTH_M * 100):
         middle.axhline(bound, color="tab:green", lw=0.9, ls="--")
-    middle.plot(t, (cop - heel) * 100, color=LEG_COLOURS[0], lw=1.3, label="stance foot")
+    _series(middle, t, (cop - heel) * 100, color=LEG_COLOURS[0], lw=1.3, label="stance foot")
     if front:
         middle.plot(t, np.where(dsp, run.get(f"{p}.front_cop_x") - run.get(f"{p}.swing_tip_x"),
                                 np.nan) * 100, color=LEG_COLOURS[1], lw=1.3, marker=".", ms=3,
@@ -332,7 +402,7 @@ def figure_cop(run: Run, p: str, path: Path) -> Path | None:
     if margin is not None:
         lower = axes[2]
         _shade_double_support(lower, run, p)
-        lower.plot(t, margin * 100.0, color="0.2", lw=1.1)
+        _series(lower, t, margin * 100.0, color="0.2", lw=1.1)
         lower.axhline(0.0, color="tab:red", lw=0.9, ls="--")
         inside = float(np.mean(margin >= 0.0)) * 100.0
         lower.set_ylabel("CoP margin (cm)")
@@ -368,11 +438,12 @@ def figure_tips(run: Run, p: str, axis: str, path: Path) -> Path | None:
     leg0, leg1 = _physical_tips(run, p, axis)
     for axes in (top, bottom):
         _shade_double_support(axes, run, p)
-    top.plot(t, leg0, color=LEG_COLOURS[0], lw=1.3, label="leg 0")
-    top.plot(t, leg1, color=LEG_COLOURS[1], lw=1.3, label="leg 1")
+    _series(top, t, leg0, color=LEG_COLOURS[0], lw=1.3, label="leg 0")
+    _series(top, t, leg1, color=LEG_COLOURS[1], lw=1.3, label="leg 1")
     top.set_title(f"{word} position of the feet (ankle = heel), world frame", fontsize=10)
-    bottom.plot(t, run.get(f"{p}.stance_tip_{axis}"), color="0.2", lw=1.3, label="stance tip")
-    bottom.plot(t, run.get(f"{p}.swing_tip_{axis}"), color="tab:green", lw=1.3, label="swing tip")
+    _series(bottom, t, run.get(f"{p}.stance_tip_{axis}"), color="0.2", lw=1.3, label="stance tip")
+    _series(bottom, t, run.get(f"{p}.swing_tip_{axis}"), color="tab:green", lw=1.3,
+            label="swing tip")
     for axes in (top, bottom):
         axes.set_ylabel(f"{axis} (m)")
         handles, _ = axes.get_legend_handles_labels()
@@ -405,7 +476,7 @@ def figure_torques(run: Run, p: str, path: Path) -> Path | None:
     peak = max(float(np.max(np.abs(run.get(n)))) for n in names)
     limit = max(TORQUE_LIMIT_NM * 1.15, peak * 1.1)
     for i, (axes, name) in enumerate(zip(axes_list, names, strict=False)):
-        axes.plot(t, run.get(name), color="tab:blue", lw=1.1, drawstyle="steps-post")
+        _series(axes, t, run.get(name), color="tab:blue", lw=1.1, drawstyle="steps-post")
         for sign in (-1, 1):
             axes.axhline(sign * TORQUE_LIMIT_NM, color="tab:red", lw=0.9, ls="--")
         axes.set_ylim(-limit, limit)
@@ -426,7 +497,7 @@ def figure_com_velocity(run: Run, p: str, path: Path) -> Path | None:
     axes = figure.add_subplot()
     _shade_double_support(axes, run, p)
     vx = run.get(f"{p}.com_vx")
-    axes.plot(t, vx, color="tab:blue", lw=1.3, label="COM horizontal velocity")
+    _series(axes, t, vx, color="tab:blue", lw=1.3, label="COM horizontal velocity")
     axes.axhline(0.0, color="0.3", lw=0.8)
     axes.axhline(float(np.mean(vx)), color="tab:orange", lw=0.9, ls="--",
                  label=f"mean {np.mean(vx):.3f} m/s")
@@ -446,7 +517,7 @@ def figure_com_velocity(run: Run, p: str, path: Path) -> Path | None:
 def _step_pieces(run: Run, p: str) -> list[slice]:
     """Index ranges between relabellings (a new stance leg), so lines do not jump across them."""
     legs = _legs(run, p)
-    cuts = [0] + [i for i in range(1, len(legs)) if legs[i] != legs[i - 1]] + [len(legs)]
+    cuts = [0, *(np.flatnonzero(np.diff(legs)) + 1).tolist(), len(legs)]
     return [slice(a, b) for a, b in zip(cuts[:-1], cuts[1:], strict=False) if b > a]
 
 
@@ -487,7 +558,7 @@ def figure_joint_angles(run: Run, p: str, path: Path) -> Path | None:
     axes_list = figure.subplots(5, 1, sharex=True)
     for i, (axes, name) in enumerate(zip(axes_list, names, strict=False)):
         _shade_double_support(axes, run, p)
-        axes.plot(t, np.degrees(run.get(name)), color="tab:blue", lw=1.1)
+        _series(axes, t, np.degrees(run.get(name)), color="tab:blue", lw=1.1)
         for bound in THETA_LIMITS_DEG[i]:
             axes.axhline(bound, color="tab:red", lw=0.8, ls="--")
         axes.set_ylabel(f"theta{i + 1} (deg)")
@@ -501,19 +572,27 @@ def figure_joint_angles(run: Run, p: str, path: Path) -> Path | None:
     return _save(figure, path)
 
 
-def animate_walk(run: Run, p: str, path: Path, max_frames: int = 150, fps: float = 20.0,
+def _gif_frames(run: Run, p: str, max_frames: int, fps: float = GIF_FPS) -> int:
+    """How many frames walk.gif of `p` has (0: none is drawn, its columns are missing)."""
+    needed = [f"{p}.theta[{i}]" for i in range(1, 6)] + [f"{p}.stance_tip_x", f"{p}.stance_tip_z"]
+    if not run.has(*needed) or len(run.time) < 2:
+        return 0
+    duration = run.time[-1] - run.time[0]
+    return int(min(max_frames, max(2, math.floor(duration * fps) + 1)))
+
+
+def animate_walk(run: Run, p: str, path: Path, max_frames: int = 150, fps: float = GIF_FPS,
                  view_height: float = 2.3) -> Path | None:
     """walk.gif: the robot on the terrain, the camera following the hip (real time when the
     frames allow, else faster; the speed-up is printed in each frame)."""
-    needed = [f"{p}.theta[{i}]" for i in range(1, 6)] + [f"{p}.stance_tip_x", f"{p}.stance_tip_z"]
-    if not run.has(*needed) or len(run.time) < 2:
+    count = _gif_frames(run, p, max_frames, fps)
+    if count == 0:
         return None
     from PIL import Image
     points = _biped_points(run, p)
     legs = _legs(run, p)
     t = run.time
     duration = t[-1] - t[0]
-    count = int(min(max_frames, max(2, math.floor(duration * fps) + 1)))
     indices = np.searchsorted(t, np.linspace(t[0], t[-1], count), side="left").clip(0, len(t) - 1)
     speed = duration / max((count - 1) / fps, 1e-9)
 
@@ -534,7 +613,9 @@ def animate_walk(run: Run, p: str, path: Path, max_frames: int = 150, fps: float
     lines["torso"].set_color(TORSO_COLOUR)
     head, = axes.plot([], [], "o", color=TORSO_COLOUR, ms=6, zorder=4)
     trail, = axes.plot([], [], color="0.5", lw=0.8, ls=":", zorder=2)
-    label = axes.set_title("", fontsize=9)
+    # y given: the title stays at the top of the axes (where matplotlib would put it) instead of
+    # being placed again, from the bounding boxes of the axes' children, in every frame
+    label = axes.set_title("", fontsize=9, y=1.0)
     hip = points["hip"]
     images = []
     for index in indices:
@@ -565,8 +646,8 @@ def animate_walk(run: Run, p: str, path: Path, max_frames: int = 150, fps: float
     palette = images[0].quantize(colors=64)
     frames = [image.quantize(palette=palette) for image in images]
     try:
-        frames[0].save(path, save_all=True, append_images=frames[1:], duration=int(1000 / fps),
-                       loop=0)
+        frames[0].save(path, format="GIF", save_all=True, append_images=frames[1:],
+                       duration=int(1000 / fps), loop=0)
     except OSError as error:  # as _save: no partial file, the file named
         Path(path).unlink(missing_ok=True)
         raise OSError(error.errno, f"cannot write {path}: {error.strerror or error}") from None
@@ -603,9 +684,9 @@ def figure_timeseries(run: Run, instance: str, directory: Path, per_figure: int 
             kind = run.types.get(columns[0], "Real")
             for column in columns:
                 # Reals are samples of a signal: a line; Integers and Booleans hold: steps
-                axes.plot(t, run.get(column), lw=1.2,
-                          drawstyle="default" if kind == "Real" else "steps-post",
-                          label=column.split(".", 1)[1] if len(columns) > 1 else None)
+                _series(axes, t, run.get(column), lw=1.2,
+                        drawstyle="default" if kind == "Real" else "steps-post",
+                        label=column.split(".", 1)[1] if len(columns) > 1 else None)
             if kind == "Boolean":
                 axes.set_ylim(-0.15, 1.15)
                 axes.set_yticks([0, 1], ["false", "true"])
@@ -641,15 +722,28 @@ def plant_instances(run: Run) -> list[str]:
     """The run's instances of the biped Plant component, found by type (run.json), not by name;
     without run.json, an instance named "plant" with the biped's columns."""
     from biped_cosim.components.plant import Plant
-    names = find_instances(run.meta, Plant) if run.meta else []
+    # only the instances with the biped's columns are asked what they are: the others' classes
+    # (the controller's: CasADi) need not be imported to be told apart from a Plant
+    described = run.meta.get("instances")
+    candidates = ({name: instance for name, instance in described.items() if is_biped(run, name)}
+                  if isinstance(described, dict) else {})
+    names = find_instances({"instances": candidates}, Plant) if run.meta else []
     if not run.meta and is_biped(run, PLANT):
         names = [PLANT]
     return [name for name in names if is_biped(run, name)]
 
 
-def _figures(run: Run, target: Path, animation: bool, max_frames: int) -> list[tuple[str, Any]]:
-    """(label, draw) for every figure the recorded columns allow; draw() returns the file(s)."""
-    tasks: list[tuple[str, Any]] = []
+class _Task:
+    """One entry of plot_run's list: its label, draw() -> the file(s) or None, and for walk.gif
+    the plant instance (it may be drawn by a second process)."""
+
+    def __init__(self, label: str, draw: Callable[[], Any], gif_of: str | None = None):
+        self.label, self.draw, self.gif_of = label, draw, gif_of
+
+
+def _figures(run: Run, target: Path, animation: bool, max_frames: int) -> list[_Task]:
+    """Every figure the recorded columns allow, in the order of plot_run's files."""
+    tasks: list[_Task] = []
     instances = run.instances()
     for index, p in enumerate(plant_instances(run)):
         prefix = "" if index == 0 else f"{p}_"
@@ -662,26 +756,95 @@ def _figures(run: Run, target: Path, animation: bool, max_frames: int) -> list[t
                 ("com_velocity", lambda path, p=p: figure_com_velocity(run, p, path)),
                 ("phase_plane", lambda path, p=p: figure_phase_plane(run, p, path)),
                 ("joint_angles", lambda path, p=p: figure_joint_angles(run, p, path))):
-            tasks.append((f"{prefix}{label}.png",
-                          lambda draw=draw, path=target / f"{prefix}{label}.png": draw(path)))
+            tasks.append(_Task(f"{prefix}{label}.png",
+                               lambda draw=draw, path=target / f"{prefix}{label}.png": draw(path)))
         if animation:
             path = target / f"{prefix}walk.gif"
-            tasks.append((path.name, lambda p=p, path=path: animate_walk(run, p, path,
-                                                                         max_frames=max_frames)))
+            tasks.append(_Task(path.name, lambda p=p, path=path: animate_walk(
+                run, p, path, max_frames=max_frames), gif_of=p))
         instances = [name for name in instances if name != p]
     for name in instances:
-        tasks.append((f"timeseries_{name}", lambda name=name: figure_timeseries(run, name, target)))
+        tasks.append(_Task(f"timeseries_{name}",
+                           lambda name=name: figure_timeseries(run, name, target)))
     return tasks
+
+
+def _usable_cpus() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
+
+
+def _a_cpu_is_idle() -> bool:
+    """Two or more CPUs for this process and, by the last minute's load average, half of one
+    idle: a second process then runs beside this one instead of taking turns with it."""
+    cpus = _usable_cpus()
+    try:
+        load = os.getloadavg()[0]
+    except (AttributeError, OSError):
+        load = 0.0
+    return cpus >= 2 and cpus - load >= 0.5
+
+
+_GIF_WORKER = ("import sys; from biped_cosim.app.plots import gif_worker; "
+               "sys.exit(gif_worker(sys.argv[1:]))")
+
+
+def gif_worker(argv: list[str]) -> int:
+    """The second process of plot_run: `DIR PLANT FILE MAX_FRAMES ROWS` draws walk.gif of PLANT
+    from the first ROWS rows of DIR/results.csv into FILE; exit status 0 when it did."""
+    import signal
+    # Ctrl-C reaches the whole process group: the first process decides, and ends this one
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    directory, p, path, max_frames, rows = argv
+    run = Run(Path(directory), notes=[], rows=int(rows))
+    return 0 if animate_walk(run, p, Path(path), max_frames=int(max_frames)) else 3
+
+
+class _GifProcess:
+    """walk.gif of plant `p` drawn by a second Python process (gif_worker) into a temporary file
+    beside it, renamed to its place once whole. result() waits for it, and draws the GIF in this
+    process when the worker failed or could not start; stop() ends it and removes its file."""
+
+    def __init__(self, run: Run, p: str, path: Path, max_frames: int):
+        self.run, self.p, self.path, self.max_frames = run, p, path, max_frames
+        self.part = path.with_name(f".{path.stem}.{os.getpid()}.part.gif")
+        try:
+            self.process: subprocess.Popen | None = subprocess.Popen(
+                [sys.executable, "-c", _GIF_WORKER, str(run.directory.resolve()), p,
+                 str(self.part.resolve()), str(max_frames), str(len(run.time))],
+                stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        except (OSError, ValueError):  # no interpreter to start: this process draws it
+            self.process = None
+
+    def result(self) -> Path | None:
+        if self.process is not None and self.process.wait() == 0 and self.part.is_file():
+            os.replace(self.part, self.path)
+            return self.path
+        self.stop()
+        return animate_walk(self.run, self.p, self.path, max_frames=self.max_frames)
+
+    def stop(self) -> None:
+        if self.process is not None and self.process.poll() is None:
+            self.process.kill()
+            self.process.wait()
+        self.part.unlink(missing_ok=True)
 
 
 def plot_run(directory: str | Path, out: str | Path | None = None, *, animation: bool = True,
              max_frames: int = 150, drawn: list | None = None, progress=None,
-             notes: list | None = None) -> list[Path]:
+             notes: list | None = None, processes: int | None = None) -> list[Path]:
     """Draw every figure the recorded columns allow into `out` (default DIR/plots); the files.
 
     drawn: a list the files are appended to as they are written (so an interrupted caller knows
     them); progress: called with "drawing plots: 3/11 cop.png" before each; notes: what the
     results reader skipped (a torn last row) is appended here instead of a warning.
+    processes: 1 draws everything in this process; 2 lets a second process draw walk.gif
+    meanwhile (when it has GIF_WORKER_MIN_FRAMES frames or more); None (default): the
+    environment variable BIPED_COSIM_PLOT_PROCESSES when set, else 2 when this process may run
+    on two CPUs or more and half of one is idle (the load average), else 1. The files are the
+    same, byte for byte, either way.
     """
     directory = Path(directory)
     run = Run(directory, notes)
@@ -691,14 +854,42 @@ def plot_run(directory: str | Path, out: str | Path | None = None, *, animation:
     if len(run.time) == 0:
         return []
     tasks = _figures(run, target, animation, max_frames)
-    for number, (label, draw) in enumerate(tasks, start=1):
-        if progress is not None:
-            progress(f"drawing plots: {number}/{len(tasks)} {label}")
-        made = draw()
-        for path in made if isinstance(made, list) else [made]:
+    if processes is None and os.environ.get(PROCESSES_VARIABLE, "").strip().isdigit():
+        processes = int(os.environ[PROCESSES_VARIABLE])
+    parallel = processes >= 2 if processes is not None else _a_cpu_is_idle()
+    worker: tuple[int, _GifProcess] | None = None
+    made_by_task: list[list[Path]] = [[] for _ in tasks]
+    try:
+        for index, task in enumerate(tasks):  # started first: its start-up overlaps the PNGs
+            if (parallel and task.gif_of is not None
+                    and _gif_frames(run, task.gif_of, max_frames) >= GIF_WORKER_MIN_FRAMES):
+                worker = (index, _GifProcess(run, task.gif_of, target / task.label, max_frames))
+                break
+        for index, task in enumerate(tasks):
+            if worker is not None and index == worker[0]:
+                if progress is not None:
+                    progress(f"drawing plots: {index + 1}/{len(tasks)} {task.label} (in a second "
+                             "process)")
+                continue
+            if progress is not None:
+                progress(f"drawing plots: {index + 1}/{len(tasks)} {task.label}")
+            made = task.draw()
+            for path in made if isinstance(made, list) else [made]:
+                if path is not None:
+                    files.append(path)
+                    made_by_task[index].append(path)
+        if worker is not None:
+            index, process = worker
+            if progress is not None:
+                progress(f"drawing plots: waiting for {tasks[index].label}")
+            path = process.result()
             if path is not None:
                 files.append(path)
-    return list(files)
+                made_by_task[index].append(path)
+    finally:
+        if worker is not None:
+            worker[1].stop()
+    return [path for made in made_by_task for path in made]
 
 
 __all__ = ["plot_run", "Run", "is_biped", "plant_instances"]

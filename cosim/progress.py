@@ -4,7 +4,8 @@ Drawn only when the stream is a terminal (and not --quiet); redrawn at most `int
 so it costs nothing measurable per step. `activity(text)` puts what is happening instead (the
 components starting, a first NMPC compile, the plots being drawn). The real-time factor is
 simulated seconds per wall-clock second over the last redraw interval (> 1: faster than real
-time).
+time). With `lines=True` a stream that is not a terminal (a log, a pipe) gets each activity on a
+line of its own and no bar: the plots' progress, one line per file.
 """
 
 from __future__ import annotations
@@ -17,11 +18,13 @@ from typing import TextIO
 class ProgressBar:
     def __init__(self, start_s: float, stop_s: float, total_steps: int,
                  stream: TextIO | None = None, enabled: bool | None = None,
-                 interval: float = 0.2, width: int = 24):
+                 interval: float = 0.2, width: int = 24, lines: bool = False):
         self.stream = stream if stream is not None else sys.stderr
         if enabled is None:
             enabled = bool(getattr(self.stream, "isatty", lambda: False)())
         self.enabled = enabled
+        #: not drawn as a bar: each activity() a line of its own
+        self.lines = bool(lines) and not enabled
         self.start_s, self.stop_s, self.total_steps = start_s, stop_s, total_steps
         self.interval, self.width = interval, width
         self._wall0 = time.perf_counter()
@@ -32,14 +35,19 @@ class ProgressBar:
         self._latest: tuple[float, int] | None = None
         self._activity: str | None = None
 
-    def reopened(self) -> "ProgressBar":
-        """A new bar on the same stream with the same settings (after close())."""
+    def reopened(self, lines: bool | None = None) -> "ProgressBar":
+        """A new bar on the same stream with the same settings (after close()); `lines`: the
+        line mode for a stream that is not a terminal (default: as this bar)."""
         return ProgressBar(self.start_s, self.stop_s, self.total_steps, self.stream, self.enabled,
-                           self.interval, self.width)
+                           self.interval, self.width, self.lines if lines is None else lines)
 
     def activity(self, text: str) -> None:
         """Say what is happening on the progress line (a first compile, plotting) until the next
-        update(); drawn at once."""
+        update(); drawn at once (in line mode: a line with the wall time since the start)."""
+        if self.lines:
+            self.stream.write(f"{text} (wall {time.perf_counter() - self._wall0:.1f} s)\n")
+            self.stream.flush()
+            return
         if not self.enabled:
             return
         self._activity = text

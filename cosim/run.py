@@ -109,7 +109,8 @@ def run_system(config: "str | Path | Mapping[str, Any] | SystemConfig | System",
     overrides: "instance.parameter=value" strings (values as TOML literals), Override objects or a
         {"instance.parameter": value} mapping.
     stop_time: replaces the config's stop_time (s).
-    progress: draw the progress line on stderr (None: only if stderr is a terminal).
+    progress: draw the progress line on stderr (None: only if stderr is a terminal; to a stderr
+        that is not, the plots' progress then goes a line per file; False: nothing).
     plots: a function drawing DIR's figures after the run, plots(DIR) -> the files written
         (e.g. biped_cosim.app.plots.plot_run; if it takes the keywords `drawn` (a list to append
         each file to as it is written) and `progress` (a function of a text), it gets them); a
@@ -270,7 +271,8 @@ def _run(system: System, out: Path, engine_name: str, progress, plots, observers
         summary = _finish(system, engine, recorder, bar, outcome, out, wall_start, guard,
                           reserve)
         if plots is not None and outcome.status != "interrupted":
-            summary = _plots(out, plots, summary, bar, outcome, guard, reserve)
+            summary = _plots(out, plots, summary, bar.reopened(lines=progress is None),
+                             outcome, guard, reserve)
         guard.settle()  # the record is final from here on: a signal now changes nothing
         write_record(out / RUN_FILE, {**description, "status": summary["status"]}, reserve)
     finally:
@@ -420,7 +422,9 @@ def _plots(out: Path, plots, summary: dict, bar: ProgressBar, outcome: _Outcome,
             summary["plots"] = {"error": "not drawn: the disk filled up during the run (the space "
                                          "reserved for the run's record was needed)"}
         else:
-            summary["plots"] = _draw_plots(out, plots, drawn, bar.reopened())
+            summary["plots"] = _draw_plots(out, plots, drawn, bar)
+            if guard.signalled and "error" in summary["plots"]:
+                raise SignalInterrupt(guard.signal_name)  # what the signal became (an ImportError)
     except KeyboardInterrupt as interrupt:
         guard.note(interrupt)
         summary["plots"] = {"files": [str(Path(f).relative_to(out)) for f in drawn],

@@ -89,13 +89,20 @@ def test_a_signal_while_the_command_line_builds_its_parser_is_one_line_and_130(t
 
 
 def test_a_signal_that_an_import_turned_into_an_import_error_is_an_interrupt(tmp_path):
+    # matplotlib is imported when the run has ended and its plots start (issue 30: not before
+    # the first step): the run is then interrupted while drawing its plots
     done = subprocess.run([sys.executable, "-c", SIGNAL_AT_IMPORT, "matplotlib.figure", "SIGINT",
                            "1", "run", str(OSCILLATOR), "--out", str(tmp_path / "o")],
                           capture_output=True, text=True, timeout=120)
     # before: "biped-cosim: error: ImportError: ..." and exit 1
     assert done.returncode == 130, (done.returncode, done.stderr)
     assert "ImportError" not in done.stderr
-    assert done.stderr.strip() == "biped-cosim: interrupted (Ctrl-C)"
+    assert done.stderr.strip().startswith("interrupted at t = 3.000 s"), done.stderr
+    summary = json.loads((tmp_path / "o" / "summary.json").read_text())
+    assert summary["status"] == "interrupted"
+    assert "while drawing the plots" in summary["stop_reason"]
+    assert summary["plots"] == {"files": [], "interrupted": True}
+    assert statuses(tmp_path / "o") == ("interrupted", "interrupted")
 
 
 def test_signals_after_the_run_is_recorded_change_neither_the_status_nor_the_exit(tmp_path):
