@@ -1,16 +1,19 @@
 """Compile CasADi Functions to C once and cache the shared libraries on disk.
 
-The cache key is a hash of the generated C source (and of the compiler flags), so a changed OCP
-compiles anew and an unchanged one loads at once, also in a new process (CI pays the compile time
-once per cache). Each entry `NAME_KEY.so` has a record `NAME_KEY.so.sha256` (its size and SHA-256)
-and is verified against it before it is loaded: a truncated or altered library (which would kill
-the process with SIGBUS when loaded) is rebuilt, with a warning; so is a whole entry that does not
-load on this machine (a cache shared with a machine of another CPU type or C library: the key
-does not name the machine), once, with one warning, and the function stays interpreted if the
-rebuilt entry does not load either. An entry is filled under a lock (`NAME_KEY.so.lock`, flock)
-and written by atomic renames, so concurrent processes neither corrupt it nor compile it twice
-(a rebuild after a load failure waits for, and uses, one that another process made). A compile
-is announced on the run's progress line (`report_activity`); an interrupt ends it, the compiler's
+The cache key (`cache_key`) is a hash of the function's CasADi serialization (a complete
+description of it, from which the same C is generated), of the code generator's options, the
+compiler, its flags and the CasADi version, so a changed OCP compiles anew and an unchanged one
+loads at once, also in a new process (CI pays the compile time once per cache); the C source is
+generated only for a compile (serializing costs about half of generating the C). Each entry
+`NAME_KEY.so` has a record `NAME_KEY.so.sha256` (its size and SHA-256) and is verified against
+it before it is loaded: a truncated or altered library (which would kill the process with
+SIGBUS when loaded) is rebuilt, with a warning; so is a whole entry that does not load on this
+machine (a cache shared with a machine of another CPU type or C library: the key does not name
+the machine), once, with one warning, and the function stays interpreted if the rebuilt entry
+does not load either. An entry is filled under a lock (`NAME_KEY.so.lock`, flock) and written
+by atomic renames, so concurrent processes neither corrupt it nor compile it twice (a rebuild
+after a load failure waits for, and uses, one that another process made). A compile is
+announced on the run's progress line (`report_activity`); an interrupt ends it, the compiler's
 children included (`run_compiler`).
 The cache directory is ``$BIPED_NMPC_CACHE`` or ``$XDG_CACHE_HOME/biped-cosim/nmpc`` (default
 ``~/.cache/biped-cosim/nmpc``).
@@ -36,6 +39,8 @@ from biped_cosim.interface.component import report_activity
 
 COMPILER = os.environ.get("CC", "gcc")
 FLAGS = ("-O1", "-fPIC", "-shared")
+#: the options of the C code generator (part of the cache key)
+CODEGEN_OPTIONS = {"with_header": False}
 #: compile times of this process (name -> seconds), for the benchmark's report
 COMPILE_SECONDS: dict[str, float] = {}
 
@@ -54,35 +59,40 @@ def compiled(function: ca.Function) -> ca.Function:
                       RuntimeWarning, stacklevel=2)
         return function
     name = function.name()
-    with tempfile.TemporaryDirectory() as work:
-        source_name = f"{name}.c"
-        generator = ca.CodeGenerator(source_name, {"with_header": False})
-        generator.add(function)
-        generator.generate(work + os.sep)
-        source = Path(work, source_name)
-        key = hashlib.sha256((source.read_text() + " ".join(FLAGS) + ca.__version__).encode()
-                             ).hexdigest()[:20]
-        directory = cache_directory()
-        library = directory / f"{name}_{key}.so"
-        try:
-            directory.mkdir(parents=True, exist_ok=True)
+    directory = cache_directory()
+    library = directory / f"{name}_{cache_key(function)}.so"
+    try:
+        directory.mkdir(parents=True, exist_ok=True)
+        with _entry_lock(library):
+            if not verified(library) and not _build(function, library):
+                return function
+        seen = _identity(library)
+        loaded = _load(name, library)
+        if loaded is None:  # whole, but not loadable here: rebuilt once for this machine
             with _entry_lock(library):
-                if not verified(library) and not _build(name, source, library):
+                # unless a process that failed as this one did rebuilt it meanwhile
+                replaced = _identity(library) != seen and verified(library)
+                if not replaced and not _build(function, library):
                     return function
-            seen = _identity(library)
-            loaded = _load(name, library)
-            if loaded is None:  # whole, but not loadable here: rebuilt once for this machine
-                with _entry_lock(library):
-                    # unless a process that failed as this one did rebuilt it meanwhile
-                    replaced = _identity(library) != seen and verified(library)
-                    if not replaced and not _build(name, source, library):
-                        return function
-                loaded = _load(name, library, rebuilt=True)
-        except OSError as error:
-            warnings.warn(f"jit: the cache {directory} cannot be used ({error}); {name} stays "
-                          "interpreted", RuntimeWarning, stacklevel=2)
-            return function
+            loaded = _load(name, library, rebuilt=True)
+    except OSError as error:
+        warnings.warn(f"jit: the cache {directory} cannot be used ({error}); {name} stays "
+                      "interpreted", RuntimeWarning, stacklevel=2)
+        return function
     return function if loaded is None else loaded
+
+
+def cache_key(function: ca.Function) -> str:
+    """The cache key of `function`: a hash of its serialization (its name, inputs, outputs and
+    every operation: the generated C is a function of it), of the code generator's options, of
+    the compiler and its flags and of the CasADi version (which generates the C). Cheaper than
+    generating the C source; a change in any of these that could change the library changes it."""
+    digest = hashlib.sha256()
+    for part in ("biped-cosim codegen key 2", repr(sorted(CODEGEN_OPTIONS.items())), COMPILER,
+                 " ".join(FLAGS), ca.__version__, function.serialize()):
+        digest.update(part.encode())
+        digest.update(b"\0")
+    return digest.hexdigest()[:20]
 
 
 def _identity(path: Path) -> tuple[int, int]:
@@ -155,10 +165,12 @@ def verified(library: Path) -> bool:
     return whole
 
 
-def _build(name: str, source: Path, library: Path) -> bool:
-    """Compile `source` into the cache entry `library` (and its record), both by atomic renames
-    of private files; False (with a warning) if the compiler fails. An interrupt (a signal's
-    KeyboardInterrupt) ends the whole compile (`run_compiler`) and leaves no private file."""
+def _build(function: ca.Function, library: Path) -> bool:
+    """Generate `function`'s C source and compile it into the cache entry `library` (and its
+    record), both by atomic renames of private files; False (with a warning) if the compiler
+    fails. An interrupt (a signal's KeyboardInterrupt) ends the whole compile (`run_compiler`)
+    and leaves no private file."""
+    name = function.name()
     report_activity(f"compiling {name} to C (first run with this model; cached for the next "
                     "runs, about half a minute)")
     start = time.perf_counter()
@@ -166,7 +178,12 @@ def _build(name: str, source: Path, library: Path) -> bool:
     record = _record_path(library)
     record_partial = record.with_name(f".{record.name}.{os.getpid()}.partial")
     try:
-        run_compiler([COMPILER, *FLAGS, "-o", str(partial), str(source), "-lm"], source.parent)
+        with tempfile.TemporaryDirectory() as work:
+            source = Path(work, f"{name}.c")
+            generator = ca.CodeGenerator(source.name, dict(CODEGEN_OPTIONS))
+            generator.add(function)
+            generator.generate(work + os.sep)
+            run_compiler([COMPILER, *FLAGS, "-o", str(partial), str(source), "-lm"], source.parent)
         record_partial.write_text(f"{partial.stat().st_size} {_digest(partial)}\n",
                                   encoding="ascii")
         record.unlink(missing_ok=True)     # never a record that vouches for the old library

@@ -95,15 +95,18 @@ class Nmpc:
         #: labelling being solved
         self.disturbance_estimator = DisturbanceEstimator(self.model, self.settings.dt)
         self.disturbance = np.zeros(5)
-        # cold starts (phase changes) may iterate longer
+        # cold starts (phase changes) may iterate longer; their solvers use the main solvers'
+        # (compiled) functions and keep their own QP hot starts
         if self.settings.solver == "sqp-rti":
             from biped_cosim.components.controller.solver import RealTimeIteration
-            self.cold_solvers = {phase: RealTimeIteration(ocp, TRANSITION_ITERATIONS)
+            self.cold_solvers = {phase: RealTimeIteration(ocp, TRANSITION_ITERATIONS,
+                                                          like=self.solvers[phase])
                                  for phase, ocp in self.ocps.items()}
         elif self.settings.solver == "sqp":
             from biped_cosim.components.controller.solver import SqpMethod
             self.cold_solvers = {phase: SqpMethod(ocp, max(TRANSITION_ITERATIONS,
-                                                           self.settings.sqp_max_iter))
+                                                           self.settings.sqp_max_iter),
+                                                  like=self.solvers[phase])
                                  for phase, ocp in self.ocps.items()}
         else:
             self.cold_solvers = self.solvers

@@ -9,8 +9,9 @@
 * ``ipopt``: interior point, Gauss-Newton or exact Hessian.
 
 With ``jit`` the functions are generated as C, compiled once with gcc and cached on disk
-(`codegen_cache`), keyed by a hash of the generated source, so a second process loads them at
-once.
+(`codegen_cache`), keyed by a hash of the functions' serialization (codegen.cache_key), so a
+second process loads them at once. A cold-start solver (`like=`) uses the compiled functions of
+the main solver of its OCP and keeps its own QP hot start.
 """
 
 from __future__ import annotations
@@ -159,17 +160,24 @@ class RealTimeIteration(_Base):
 
     name = "sqp-rti"
 
-    def __init__(self, ocp: PhaseOcp, iterations: int = 1, step_tolerance: float = 1e-6):
+    def __init__(self, ocp: PhaseOcp, iterations: int = 1, step_tolerance: float = 1e-6,
+                 like: RealTimeIteration | None = None):
+        """`like`: a solver of the same OCP whose linearisation (the compiled function) this one
+        uses instead of building its own; its QP solver (and so its hot start) stays its own."""
         super().__init__(ocp)
         self.qp_options = dict(QPOASES_OPTIONS[self.settings.qp_options])
         self.iterations = iterations
         self.step_tolerance = step_tolerance
-        jac = ca.jacobian(ocp.g, ocp.w)
-        grad = ca.gradient(ocp.f, ocp.w)
-        self.linearize = self._function(
-            f"linearize_{ocp.phase}", [ocp.w, ocp.P], [ocp.hessian_gn, grad, ocp.g, jac],
-            ["w", "P"], ["H", "grad", "g", "J"])
-        self._qp_structure = {"h": ocp.hessian_gn.sparsity(), "a": jac.sparsity()}
+        if like is not None:
+            _check_like(self, like)
+            self.linearize, self._qp_structure = like.linearize, like._qp_structure
+        else:
+            jac = ca.jacobian(ocp.g, ocp.w)
+            grad = ca.gradient(ocp.f, ocp.w)
+            self.linearize = self._function(
+                f"linearize_{ocp.phase}", [ocp.w, ocp.P], [ocp.hessian_gn, grad, ocp.g, jac],
+                ["w", "P"], ["H", "grad", "g", "J"])
+            self._qp_structure = {"h": ocp.hessian_gn.sparsity(), "a": jac.sparsity()}
         self.qp = self._new_qp()
 
     def reset_memory(self) -> None:
@@ -227,24 +235,34 @@ class SqpMethod(_Base):
 
     name = "sqp"
 
-    def __init__(self, ocp: PhaseOcp, max_iter: int = 20, qpsol: str = "qpoases"):
+    def __init__(self, ocp: PhaseOcp, max_iter: int = 20, qpsol: str = "qpoases",
+                 like: SqpMethod | None = None):
+        """`like`: a solver of the same OCP whose NLP functions (the compiled Hessian and
+        Jacobian, the NLP) this one uses instead of building its own; its sqpmethod and QP
+        solver (and so their hot start) stay its own."""
         super().__init__(ocp)
         if qpsol != "qpoases" and qpsol not in OTHER_QP_SOLVERS:
             raise ValueError(f"qpsol must be qpoases or one of {', '.join(OTHER_QP_SOLVERS)}; "
                              f"got {qpsol!r}")
-        lam_f = ca.SX.sym("lam_f")
-        lam_g = ca.SX.sym("lam_g", ocp.ng)
-        hess = self._function("nlp_hess_l", [ocp.w, ocp.P, lam_f, lam_g],
-                              [lam_f * ocp.hessian_gn], ["x", "p", "lam_f", "lam_g"],
-                              ["triu_hess_gamma_x_x"])
-        grad = ca.gradient(ocp.f, ocp.w)
-        jac = ca.jacobian(ocp.g, ocp.w)
-        jac_fg = self._function("nlp_jac_fg", [ocp.w, ocp.P], [ocp.f, grad, ocp.g, jac],
-                                ["x", "p"], ["f", "grad_f_x", "g", "jac_g_x"])
-        # the NLP itself stays a CasADi (SX) function: sqpmethod derives its Lagrangian gradient
-        # from it (a compiled external has no derivatives); the expensive derivatives are given
-        self._nlp_function = ca.Function("nlp", [ocp.w, ocp.P], [ocp.f, ocp.g], ["x", "p"],
-                                         ["f", "g"])
+        if like is not None:
+            _check_like(self, like)
+            hess, jac_fg = like._options["hess_lag"], like._options["jac_fg"]
+            self._nlp_function = like._nlp_function
+        else:
+            lam_f = ca.SX.sym("lam_f")
+            lam_g = ca.SX.sym("lam_g", ocp.ng)
+            hess = self._function("nlp_hess_l", [ocp.w, ocp.P, lam_f, lam_g],
+                                  [lam_f * ocp.hessian_gn], ["x", "p", "lam_f", "lam_g"],
+                                  ["triu_hess_gamma_x_x"])
+            grad = ca.gradient(ocp.f, ocp.w)
+            jac = ca.jacobian(ocp.g, ocp.w)
+            jac_fg = self._function("nlp_jac_fg", [ocp.w, ocp.P], [ocp.f, grad, ocp.g, jac],
+                                    ["x", "p"], ["f", "grad_f_x", "g", "jac_g_x"])
+            # the NLP itself stays a CasADi (SX) function: sqpmethod derives its Lagrangian
+            # gradient from it (a compiled external has no derivatives); the expensive
+            # derivatives are given
+            self._nlp_function = ca.Function("nlp", [ocp.w, ocp.P], [ocp.f, ocp.g], ["x", "p"],
+                                             ["f", "g"])
         self._options = {
             "qpsol": qpsol,
             "qpsol_options": dict(OTHER_QP_SOLVERS[qpsol] if qpsol != "qpoases"
@@ -344,6 +362,14 @@ class Ipopt(_Base):
             status = STATUS_FAILED
         return SolveResult(np.asarray(result["x"]).ravel(), np.asarray(result["lam_g"]).ravel(),
                            status, int(stats.get("iter_count", 0)), elapsed, return_status)
+
+
+def _check_like(solver: _Base, like: _Base) -> None:
+    """A solver shares functions only with a solver of its own kind and of the same OCP."""
+    if type(like) is not type(solver) or like.ocp is not solver.ocp:
+        which = "the same" if like.ocp is solver.ocp else "another"
+        raise ValueError(f"like: a {type(solver).__name__} of the same OCP; got a "
+                         f"{type(like).__name__} of {which} OCP")
 
 
 def _jit_nlp_options(owner: _Base, ocp: PhaseOcp) -> dict:
