@@ -30,6 +30,16 @@ IMPACT_AHEAD_SIZE = 14
 IMPACT_AHEAD_MAP_SIZE = IMPACT_AHEAD_SIZE * len(IMPACT_AHEAD_NODES)
 
 
+def impact_terms(model, q, v) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Map (4) at (q, v) (rad, rad/s): (Gamma, Pi, A) with the impulse Gamma v (2x5), v+ = Pi v
+    (5x5) and the rear impulse gain A = m J_com D^-1 J^T - I (P_rear = A P_front,
+    BipedModel.rear_impulse_gain, 2x2)."""
+    D, _, J, _, Jc, _ = model._terms(q, v)
+    Dinv_Jt = np.linalg.solve(D, J.T)
+    gamma = -np.linalg.solve(J @ Dinv_Jt, J)
+    return gamma, np.eye(5) + Dinv_Jt @ gamma, model.total_mass * Jc @ Dinv_Jt - np.eye(2)
+
+
 def touchdown_maps(model, theta0, theta_dot0, theta1, theta_dot1) -> np.ndarray:
     """The touchdown maps as one vector (numeric; `model` is a BipedModel).
 
@@ -41,12 +51,7 @@ def touchdown_maps(model, theta0, theta_dot0, theta1, theta_dot1) -> np.ndarray:
     for node, (q, v) in enumerate(((theta0, theta_dot0), (theta1, theta_dot1))):
         q = np.asarray(q, float)
         v = np.asarray(v, float)
-        D, bias, J, jdot_v, Jc, jcdot_v = model._terms(q, v)
-        Dinv_Jt = np.linalg.solve(D, J.T)
-        gamma = -np.linalg.solve(J @ Dinv_Jt, J)  # impulse = gamma @ v
-        pi = np.eye(5) + Dinv_Jt @ gamma  # v+ = pi @ v
-        # the rear impulse gain P_rear = A P_front (BipedModel.rear_impulse_gain) from these terms
-        rear_gain = model.total_mass * Jc @ Dinv_Jt - np.eye(2)
+        gamma, pi, rear_gain = impact_terms(model, q, v)
         v_plus = pi @ v
         D, bias, J, jdot_v, Jc, jcdot_v = model._terms(q, v_plus)
         kkt = np.zeros((7, 7))
@@ -79,10 +84,7 @@ def impact_maps_ahead(model, thetas, theta_dots) -> np.ndarray:
         if k >= len(thetas):
             break
         q, v = np.asarray(thetas[k], float), np.asarray(theta_dots[k], float)
-        D, _, J, _, Jc, _ = model._terms(q, v)
-        Dinv_Jt = np.linalg.solve(D, J.T)
-        gamma = -np.linalg.solve(J @ Dinv_Jt, J)
-        rear_gain = model.total_mass * Jc @ Dinv_Jt - np.eye(2)
+        gamma, _, rear_gain = impact_terms(model, q, v)
         parts[j * IMPACT_AHEAD_SIZE:(j + 1) * IMPACT_AHEAD_SIZE] = np.concatenate(
             [gamma.ravel(), rear_gain.ravel()])
     return parts
